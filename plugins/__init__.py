@@ -1,0 +1,1 @@
+"""Built-in plugins of uncle-bench, registered through the entry-point group ``uncle_bench``."""

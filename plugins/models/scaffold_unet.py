@@ -1,0 +1,135 @@
+"""``scaffold-unet``: a small two-branch U-Net that learns a residual over a linear scaffold.
+
+The harness's CPU-sized model for the synthetic twins (not one of the paper's three). The sparse
+points are interpolated piecewise-linearly over their Delaunay triangulation (nearest-neighbour
+outside the hull, :func:`uncle_bench.scaffold.scaffold_batch`); an image encoder and a depth
+encoder (input: scaffold / max depth, validity map) feed a decoder with skip connections whose
+output ``r`` is a log-scale residual:
+
+    d = clamp(scaffold * exp(r), min_depth, max_depth)
+
+The last layer starts at zero, so the untrained model *is* the linear interpolation and every
+stage is measured against that baseline (spec/synthetic-feasibility.md: learning from scratch at
+96x128 did not converge in 300 CPU steps; a residual on the scaffold did). It trains with the
+official ``posenet`` pose network (axis-angle).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from pydantic import BaseModel, ConfigDict, Field
+from torch import nn
+
+from uncle_bench.interfaces import DepthModel
+from uncle_bench.pose import PoseNet
+from uncle_bench.scaffold import scaffold_batch
+
+RANGES = {"indoor": (0.1, 8.0), "outdoor": (1.5, 100.0)}
+
+
+class ScaffoldUNetOptions(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    width: int = Field(default=16, ge=4, description="channels of the first level")
+    levels: int = Field(default=3, ge=1, le=5)
+    min_depth: float | None = Field(default=None, gt=0)
+    max_depth: float | None = Field(default=None, gt=0)
+
+
+def _block(cin: int, cout: int, stride: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, 3, stride=stride, padding=1),
+        nn.LeakyReLU(0.2, inplace=True),
+        nn.Conv2d(cout, cout, 3, padding=1),
+        nn.LeakyReLU(0.2, inplace=True),
+    )
+
+
+class _Encoder(nn.Module):
+    def __init__(self, cin: int, widths: list[int]):
+        super().__init__()
+        chans = [cin, *widths]
+        self.blocks = nn.ModuleList(
+            _block(chans[i], chans[i + 1], 1 if i == 0 else 2) for i in range(len(widths))
+        )
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        feats = []
+        for block in self.blocks:
+            x = block(x)
+            feats.append(x)
+        return feats
+
+
+class ScaffoldUNetNet(nn.Module):
+    """The depth network: ``(image, scaffold/max_depth, validity) -> residual r (N,1,H,W)``."""
+
+    def __init__(self, width: int, levels: int):
+        super().__init__()
+        img_w = [width * 2**i for i in range(levels + 1)]
+        dep_w = [max(4, w // 2) for w in img_w]
+        self.image_encoder = _Encoder(3, img_w)
+        self.depth_encoder = _Encoder(2, dep_w)
+        cat = [a + b for a, b in zip(img_w, dep_w)]
+        self.up = nn.ModuleList()
+        for i in range(levels, 0, -1):
+            self.up.append(_block(cat[i] if i == levels else img_w[i], img_w[i - 1], 1))
+        self.fuse = nn.ModuleList(
+            nn.Conv2d(img_w[i - 1] + cat[i - 1], img_w[i - 1], 3, padding=1)
+            for i in range(levels, 0, -1)
+        )
+        self.head = nn.Conv2d(img_w[0], 1, 3, padding=1)
+        nn.init.zeros_(self.head.weight)
+        nn.init.zeros_(self.head.bias)
+
+    def forward(self, image, depth_input):
+        fi = self.image_encoder(image)
+        fd = self.depth_encoder(depth_input)
+        skips = [torch.cat([a, b], dim=1) for a, b in zip(fi, fd)]
+        x = skips[-1]
+        for up, fuse, skip in zip(self.up, self.fuse, reversed(skips[:-1])):
+            x = up(x)
+            x = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False)
+            x = F.leaky_relu(fuse(torch.cat([x, skip], dim=1)), 0.2)
+        return self.head(x)
+
+
+class ScaffoldUNet(DepthModel):
+    name = "scaffold-unet"
+
+    def __init__(self, setting: Literal["indoor", "outdoor"], **options):
+        opts = ScaffoldUNetOptions(**options)
+        lo, hi = RANGES[setting]
+        super().__init__(setting, opts.min_depth or lo, opts.max_depth or hi)
+        if self.min_depth >= self.max_depth:
+            raise ValueError(
+                f"scaffold-unet: min_depth {self.min_depth} must be below max_depth {self.max_depth}"
+            )
+        self.options = opts
+        self.depth_net = ScaffoldUNetNet(opts.width, opts.levels)
+        self.pose_net = PoseNet(rotation="axis", activation="relu")
+
+    def scaffold(self, sparse_depth: torch.Tensor) -> torch.Tensor:
+        dense = scaffold_batch(sparse_depth, fill="nearest")
+        fallback = (self.min_depth * self.max_depth) ** 0.5  # frames with no point at all
+        return torch.where(dense > 0, dense, torch.full_like(dense, fallback))
+
+    def forward_depth(self, image, sparse_depth, validity, intrinsics):
+        scaffold = self.scaffold(sparse_depth.clamp(max=self.max_depth))
+        depth_input = torch.cat([scaffold / self.max_depth, validity], dim=1)
+        residual = self.depth_net(image, depth_input)
+        return (scaffold * torch.exp(residual)).clamp(self.min_depth, self.max_depth)
+
+    def forward_pose(self, image_t, image_tau):
+        return self.pose_net(image_t, image_tau)
+
+    def describe(self):
+        info = super().describe()
+        info.update(self.options.model_dump())
+        return info
+
+
+def build_scaffold_unet(setting, **options) -> ScaffoldUNet:
+    return ScaffoldUNet(setting, **options)

@@ -1,0 +1,149 @@
+"""``uncle-bench``: a thin command line over the Python API (``uncle_bench.runner`` and friends)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from uncle_bench.config import ConfigError, build_config
+from uncle_bench.plugins import KINDS, PluginError, get_registry
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
+
+DEFAULT_DB = "uncle-bench-results.sqlite"
+DEFAULT_WORKDIR = "uncle-bench-work"
+
+
+def _fail(message: str, code: int = 2) -> None:
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(code)
+
+
+@app.command("ls")
+def ls(kind: str = typer.Argument(..., help="models | strategies | datasets | sequences")) -> None:
+    """Print the registered names of one kind, one per line."""
+    if kind not in KINDS:
+        _fail(f"unknown kind {kind!r}; expected one of {', '.join(KINDS)}")
+    for name in get_registry().names(kind):
+        typer.echo(name)
+
+
+@app.command("plugins")
+def plugins(as_json: bool = typer.Option(False, "--json", help="machine-readable output")) -> None:
+    """List each loaded plugin with its distribution, version and what it registers."""
+    registry = get_registry()
+    rows = []
+    for src in registry.plugins:
+        rows.append(
+            {
+                "distribution": src.distribution,
+                "version": src.version,
+                "entry_point": src.entry_point,
+                "registers": registry.registered_by(src),
+            }
+        )
+    failures = [
+        {"distribution": f.source.distribution, "version": f.source.version,
+         "entry_point": f.source.entry_point, "error": f"{type(f.error).__name__}: {f.error}"}
+        for f in registry.failures
+    ]
+    if as_json:
+        typer.echo(json.dumps({"plugins": rows, "failures": failures}, indent=2))
+        return
+    for row in rows:
+        typer.echo(f"{row['distribution']} {row['version']}  [{row['entry_point']}]")
+        for kind, names in row["registers"].items():
+            typer.echo(f"    {kind}: {', '.join(names)}")
+    for f in failures:
+        typer.echo(f"FAILED {f['distribution']} {f['version']} [{f['entry_point']}]: {f['error']}")
+
+
+@app.command("run")
+def run(
+    model: Optional[str] = typer.Option(None, "--model", help="registered model name"),
+    strategy: Optional[str] = typer.Option(None, "--strategy", help="registered strategy name"),
+    sequence: Optional[str] = typer.Option(None, "--sequence", help="registered sequence name"),
+    preset: Optional[str] = typer.Option(None, "--preset", help="smoke | quick | paper"),
+    config: Optional[Path] = typer.Option(None, "--config", help="YAML or JSON config file"),
+    seed: Optional[int] = typer.Option(None, "--seed"),
+    db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL or SQLite file path"),
+    workdir: Path = typer.Option(Path(DEFAULT_WORKDIR), "--workdir", help="checkpoints go here"),
+    device: Optional[str] = typer.Option(None, "--device", help="cpu | cuda | auto"),
+    set_items: List[str] = typer.Option([], "--set", help="override, e.g. train.batch_size=8"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bars"),
+) -> None:
+    """Train a model through a sequence and evaluate after every stage."""
+    from tqdm import tqdm
+
+    from uncle_bench.evaluation import METRICS
+    from uncle_bench.report import format_matrix, format_summary
+    from uncle_bench.runner import run_sequence
+
+    overrides: dict = {}
+    if model:
+        overrides["model"] = {"name": model}
+    if strategy:
+        overrides["strategy"] = {"name": strategy}
+    if sequence:
+        overrides["sequence"] = sequence
+    if seed is not None:
+        overrides["seed"] = seed
+    if device:
+        overrides["device"] = device
+    try:
+        cfg = build_config(preset=preset, config_file=config, overrides=overrides, set_items=set_items)
+        progress = None if quiet else (lambda it=None, **kw: tqdm(it, leave=True, dynamic_ncols=True, **kw))
+        result = run_sequence(cfg, db_url=db, workdir=workdir, progress=progress, echo=typer.echo)
+    except (ConfigError, PluginError, ValueError, FileNotFoundError, RuntimeError) as exc:
+        _fail(str(exc))
+    typer.echo("")
+    for metric in METRICS:
+        typer.echo(format_matrix(result.matrices[metric], result.datasets, metric))
+        typer.echo("")
+    typer.echo(format_summary(result.summary))
+    typer.echo(f"\nrun {result.run_id} written to {db} in {result.wall_time_s:.1f} s")
+
+
+@app.command("report")
+def report(
+    db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL or SQLite file path"),
+    fmt: str = typer.Option("csv", "--format", help="csv | json | markdown"),
+    table: str = typer.Option("long", "--table", help="long | summary"),
+    run_id: Optional[str] = typer.Option(None, "--run", help="only this run"),
+) -> None:
+    """Print results: tidy long rows, or one summary row per (run, metric)."""
+    from uncle_bench.database import ResultStore, normalize_url
+    from uncle_bench.report import long_table, summary_table
+
+    url = normalize_url(db)
+    if url.startswith("sqlite:///") and not Path(url[len("sqlite:///"):]).exists():
+        _fail(f"results database {db} does not exist")
+    store = ResultStore(url)
+    rows = store.long_rows(run_id)
+    store.close()
+    if table == "long":
+        df = long_table(rows)
+    elif table == "summary":
+        df = summary_table(rows)
+    else:
+        _fail(f"unknown --table {table!r}; expected long or summary")
+    if fmt == "csv":
+        sys.stdout.write(df.to_csv(index=False))
+    elif fmt == "json":
+        sys.stdout.write(df.to_json(orient="records", indent=2) + "\n")
+    elif fmt == "markdown":
+        sys.stdout.write(df.to_string(index=False) + "\n")
+    else:
+        _fail(f"unknown --format {fmt!r}; expected csv, json or markdown")
+
+
+def main() -> None:  # console-script entry point
+    app()
+
+
+if __name__ == "__main__":
+    main()

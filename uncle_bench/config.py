@@ -1,0 +1,280 @@
+"""Typed run configuration, presets, config files and overrides.
+
+A run is described by one :class:`RunConfig`. It is built in this order, each layer overriding
+the previous one: the defaults (the official continual-learning scripts' values, see
+``shared/spec/official-code.md`` §3.4–3.5), a named preset (``smoke``, ``quick`` or ``paper``),
+a YAML/JSON config file, then command-line overrides (``--set train.batch_size=8`` and the named
+flags). Invalid values raise :class:`ConfigError` naming the field.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+from pathlib import Path
+from typing import Any, Literal, Mapping
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from uncle_bench.losses import LossWeights
+
+
+class ConfigError(ValueError):
+    """A configuration value, file or override is invalid; the message names it."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ModelConfig(_Strict):
+    name: str = Field(description="registered model name (uncle-bench ls models)")
+    options: dict[str, Any] = Field(default_factory=dict, description="factory options")
+    checkpoint: str | None = Field(
+        default=None, description="uncle-bench checkpoint to load before stage 1"
+    )
+
+
+class StrategyConfig(_Strict):
+    name: str = "finetune"
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class DatasetConfig(_Strict):
+    root: str | None = None
+    options: dict[str, Any] = Field(default_factory=dict)
+
+
+class DataConfig(_Strict):
+    #: options merged into every dataset's options (per-dataset entries win)
+    common_options: dict[str, Any] = Field(default_factory=dict)
+    datasets: dict[str, DatasetConfig] = Field(default_factory=dict)
+    num_workers: int = Field(default=0, ge=0)
+
+    def for_dataset(self, name: str) -> DatasetConfig:
+        own = self.datasets.get(name, DatasetConfig())
+        return DatasetConfig(root=own.root, options={**self.common_options, **own.options})
+
+
+class LRPhase(_Strict):
+    lr: float = Field(gt=0)
+    until: int = Field(gt=0, description="last epoch (or step) of this phase, inclusive")
+
+
+class TrainConfig(_Strict):
+    unit: Literal["epochs", "steps"] = "epochs"
+    schedule: list[LRPhase] = Field(
+        default_factory=lambda: [
+            LRPhase(lr=5e-5, until=2),
+            LRPhase(lr=1e-4, until=8),
+            LRPhase(lr=2e-4, until=30),
+            LRPhase(lr=1e-4, until=45),
+            LRPhase(lr=5e-5, until=60),
+        ]
+    )
+    batch_size: int = Field(default=4, ge=1)
+    crop: tuple[int, int] | Literal["dataset", "none"] = "dataset"
+    weight_decay_depth: float = Field(default=0.0, ge=0)
+    weight_decay_pose: float = Field(default=0.0, ge=0)
+    outlier_removal: bool = True
+    log_every: int = Field(default=10, ge=1, description="steps between loss read-outs")
+
+    @field_validator("schedule")
+    @classmethod
+    def _increasing(cls, phases: list[LRPhase]) -> list[LRPhase]:
+        if not phases:
+            raise ValueError("schedule needs at least one phase")
+        ends = [p.until for p in phases]
+        if any(b <= a for a, b in zip(ends, ends[1:])):
+            raise ValueError(f"schedule 'until' values must increase, got {ends}")
+        return phases
+
+    @property
+    def length(self) -> int:
+        return self.schedule[-1].until
+
+    def lr_at(self, position: int) -> float:
+        """Learning rate for 0-based epoch (or step) ``position``."""
+        for phase in self.schedule:
+            if position < phase.until:
+                return phase.lr
+        return self.schedule[-1].lr
+
+
+class EvalConfig(_Strict):
+    batch_size: int = Field(default=1, ge=1)
+    max_images: int | None = Field(default=None, ge=1)
+    untrained: bool = Field(default=True, description="also evaluate before stage 1 (stage 0)")
+
+
+class RunConfig(_Strict):
+    model: ModelConfig
+    strategy: StrategyConfig = Field(default_factory=StrategyConfig)
+    sequence: str
+    data: DataConfig = Field(default_factory=DataConfig)
+    train: TrainConfig = Field(default_factory=TrainConfig)
+    loss: LossWeights = Field(default_factory=LossWeights)
+    eval: EvalConfig = Field(default_factory=EvalConfig)
+    seed: int = Field(default=0, ge=0)
+    device: Literal["cpu", "cuda", "auto"] = "cpu"
+    num_threads: int | None = Field(default=None, ge=1)
+    preset: str | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> "RunConfig":
+        if isinstance(self.train.crop, tuple) and min(self.train.crop) < 8:
+            raise ValueError(f"train.crop must be at least 8x8, got {self.train.crop}")
+        return self
+
+    def identity(self) -> dict[str, Any]:
+        """Everything results depend on (not where they are written, not the device)."""
+        data = self.model_dump(mode="json")
+        data.pop("device", None)
+        data.pop("num_threads", None)
+        return data
+
+    def hash(self) -> str:
+        return stable_hash(self.identity())
+
+
+def stable_hash(obj: Any) -> str:
+    """SHA-256 of the canonical JSON of ``obj`` (sorted keys)."""
+    blob = json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str).encode()
+    return hashlib.sha256(blob).hexdigest()
+
+
+# --------------------------------------------------------------------------------------------
+# Presets: the only way defaults are scaled down.
+# --------------------------------------------------------------------------------------------
+
+#: ``paper``: the official CL scripts' schedule (60 epochs, batch 4, LR 5e-5/1e-4/2e-4/1e-4/5e-5 at
+#: epochs 2/8/30/45/60, loss weights 0.15/0.95/2.0/2.0, each dataset's official crop).
+#: ``quick``: the README's main job on the synthetic twins (<= 10 min on 2 CPU cores).
+#: ``smoke``: three tiny stages for tests (< 1 min on 2 CPU cores).
+#: At the twins' 48x64 size the official smoothness weight 2.0 makes a linear interpolation of the
+#: sparse points score a lower loss than the true depth (spec/synthetic-feasibility.md), so the
+#: synthetic presets use 0.1; the learning rate 1e-3 is the one that learned there.
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "quick": {
+        "train": {
+            "unit": "steps",
+            "schedule": [{"lr": 1e-3, "until": 200}, {"lr": 5e-4, "until": 300}],
+            "batch_size": 8,
+            "crop": "none",
+            "log_every": 20,
+        },
+        "loss": {"w_smoothness": 0.1},
+        "data": {"common_options": {"num_train": 384, "num_eval": 64}},
+    },
+    "smoke": {
+        "train": {
+            "unit": "steps",
+            "schedule": [{"lr": 1e-3, "until": 6}],
+            "batch_size": 4,
+            "crop": "none",
+            "log_every": 2,
+        },
+        "loss": {"w_smoothness": 0.1},
+        "data": {"common_options": {"num_train": 12, "num_eval": 4}},
+    },
+}
+
+
+def deep_merge(base: dict[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for key, value in update.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def load_config_file(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file {path} does not exist")
+    text = path.read_text()
+    try:
+        data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
+    except (json.JSONDecodeError, yaml.YAMLError) as exc:
+        raise ConfigError(f"config file {path} is not valid {path.suffix or 'YAML'}: {exc}") from exc
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {path}: expected a mapping at the top, got {type(data).__name__}")
+    return data
+
+
+def parse_override(text: str) -> dict[str, Any]:
+    """``"train.batch_size=8"`` -> ``{"train": {"batch_size": 8}}`` (value parsed as YAML)."""
+    if "=" not in text:
+        raise ConfigError(f"override {text!r} must look like key.path=value")
+    key, raw = text.split("=", 1)
+    parts = [p for p in key.strip().split(".") if p]
+    if not parts:
+        raise ConfigError(f"override {text!r} has an empty key")
+    try:
+        value = yaml.safe_load(raw)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"override {text!r}: cannot parse value {raw!r}: {exc}") from exc
+    out: dict[str, Any] = {}
+    cursor = out
+    for part in parts[:-1]:
+        cursor = cursor.setdefault(part, {})
+    cursor[parts[-1]] = value
+    return out
+
+
+def _format_error(exc: ValidationError, source: str) -> str:
+    lines = [f"invalid configuration ({source}):"]
+    for err in exc.errors():
+        field = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        got = err.get("input")
+        got_text = "" if isinstance(got, dict) else f" (got {got!r})"
+        lines.append(f"  {field}: {err['msg']}{got_text}")
+    return "\n".join(lines)
+
+
+def build_config(
+    *,
+    preset: str | None = None,
+    config_file: str | Path | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    set_items: list[str] | None = None,
+) -> RunConfig:
+    """Resolve defaults <- preset <- config file <- overrides <- ``key=value`` items."""
+    data: dict[str, Any] = {}
+    sources = []
+    if config_file is not None:
+        file_data = load_config_file(config_file)
+        preset = preset or file_data.get("preset")
+        sources.append(str(config_file))
+    if preset is not None:
+        if preset not in PRESETS:
+            import difflib
+
+            close = difflib.get_close_matches(preset, list(PRESETS), n=1)
+            hint = f" Did you mean {close[0]!r}?" if close else ""
+            raise ConfigError(f"unknown preset {preset!r}.{hint} Known: {', '.join(PRESETS)}")
+        data = deep_merge(data, PRESETS[preset])
+        data["preset"] = preset
+        sources.insert(0, f"preset {preset}")
+    if config_file is not None:
+        data = deep_merge(data, file_data)
+    if overrides:
+        data = deep_merge(data, overrides)
+        sources.append("command line")
+    for item in set_items or []:
+        data = deep_merge(data, parse_override(item))
+    if isinstance(data.get("model"), str):
+        data["model"] = {"name": data["model"]}
+    if isinstance(data.get("strategy"), str):
+        data["strategy"] = {"name": data["strategy"]}
+    try:
+        return RunConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(_format_error(exc, ", ".join(sources) or "defaults")) from None

@@ -1,0 +1,104 @@
+"""Tables from the results database: tidy long rows, per-run CL summaries, printed matrices."""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Iterable
+
+import numpy as np
+import pandas as pd
+
+from uncle_bench.evaluation import METRICS, UNITS
+from uncle_bench.metrics import summarize
+
+LONG_COLUMNS = [
+    "run_id", "model", "strategy", "sequence", "seed", "stage",
+    "train_dataset", "eval_dataset", "metric", "value", "unit",
+]
+SUMMARY_COLUMNS = [
+    "run_id", "model", "strategy", "sequence", "seed", "metric", "unit",
+    "average_forgetting_pct", "average_performance", "spto",
+]
+
+
+def long_table(rows: Iterable[dict[str, Any]]) -> pd.DataFrame:
+    """Tidy long format, one row per (run, stage, eval dataset, metric)."""
+    df = pd.DataFrame(list(rows))
+    if df.empty:
+        return pd.DataFrame(columns=LONG_COLUMNS)
+    return df[LONG_COLUMNS]
+
+
+def run_matrix(df: pd.DataFrame, metric: str) -> tuple[np.ndarray, list[str]]:
+    """A[k-1, j-1] = a_j^k for stages k = 1..N of one run's long rows (NaN where missing)."""
+    sub = df[(df["metric"] == metric) & (df["stage"] >= 1)]
+    order = (
+        sub[["eval_index", "eval_dataset"]].drop_duplicates().sort_values("eval_index")
+        if "eval_index" in sub
+        else sub[["eval_dataset"]].drop_duplicates()
+    )
+    datasets = list(order["eval_dataset"])
+    n = len(datasets)
+    A = np.full((n, n), np.nan)
+    col = {d: i for i, d in enumerate(datasets)}
+    for _, r in sub.iterrows():
+        if 1 <= r["stage"] <= n:
+            A[int(r["stage"]) - 1, col[r["eval_dataset"]]] = r["value"]
+    return A, datasets
+
+
+def summary_table(rows: Iterable[dict[str, Any]]) -> pd.DataFrame:
+    """One row per (run, metric) with Average Forgetting (%), Average Performance and SPTO.
+    Runs whose matrix is incomplete (a failed run) get NaN."""
+    df = pd.DataFrame(list(rows))
+    if df.empty:
+        return pd.DataFrame(columns=SUMMARY_COLUMNS)
+    out = []
+    for run_id, run_df in df.groupby("run_id", sort=False):
+        first = run_df.iloc[0]
+        for metric in METRICS:
+            if not (run_df["metric"] == metric).any():
+                continue
+            A, _ = run_matrix(run_df, metric)
+            try:
+                scores = summarize(A)
+            except ValueError:
+                scores = {k: math.nan for k in SUMMARY_COLUMNS[-3:]}
+            out.append(
+                {
+                    "run_id": run_id, "model": first["model"], "strategy": first["strategy"],
+                    "sequence": first["sequence"], "seed": first["seed"], "metric": metric,
+                    "unit": UNITS[metric], **scores,
+                }
+            )
+    return pd.DataFrame(out, columns=SUMMARY_COLUMNS)
+
+
+def format_matrix(matrix: np.ndarray, datasets: list[str], metric: str) -> str:
+    """Text table: rows = evaluated dataset j, columns = untrained, after stage 1..N."""
+    n = len(datasets)
+    headers = ["eval \\ after"] + (["untrained"] if matrix.shape[0] == n + 1 else [])
+    headers += [f"{k}:{d}" for k, d in enumerate(datasets, start=1)]
+    start = 0 if matrix.shape[0] == n + 1 else 1
+    lines = [f"{metric.upper()} ({UNITS[metric]}), a_j^k: row j = evaluated dataset, column k = after stage k"]
+    body = []
+    for j, name in enumerate(datasets):
+        cells = [name] + [
+            "-" if math.isnan(matrix[k - start, j]) else f"{matrix[k - start, j]:.2f}"
+            for k in range(start, n + 1)
+        ]
+        body.append(cells)
+    widths = [max(len(h), *(len(r[i]) for r in body)) for i, h in enumerate(headers)]
+    lines.append("  ".join(h.rjust(w) for h, w in zip(headers, widths)))
+    lines += ["  ".join(c.rjust(w) for c, w in zip(row, widths)) for row in body]
+    return "\n".join(lines)
+
+
+def format_summary(summary: dict[str, dict[str, float]]) -> str:
+    lines = [f"{'metric':<7} {'unit':<5} {'avg forgetting %':>17} {'avg performance':>16} {'SPTO':>10}"]
+    for metric, s in summary.items():
+        lines.append(
+            f"{metric:<7} {UNITS[metric]:<5} {s['average_forgetting_pct']:>17.3f} "
+            f"{s['average_performance']:>16.3f} {s['spto']:>10.3f}"
+        )
+    return "\n".join(lines)
