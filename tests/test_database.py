@@ -1,0 +1,59 @@
+"""The results database: one transaction per stage, unique key, tidy rows."""
+
+import pytest
+from sqlalchemy.exc import IntegrityError
+
+from uncle_bench.database import ResultRow, ResultStore, normalize_url
+
+
+def make_run(store, **kw):
+    fields = dict(
+        model="m", strategy="s", sequence="q", datasets=["a", "b"], seed=0, preset="smoke",
+        config={"x": 1}, config_hash="h" * 64, harness_version="0", torch_version="t",
+        device="cpu", plugins=[],
+    )
+    fields.update(kw)
+    return store.create_run(**fields)
+
+
+def rows(value=1.0):
+    return [
+        ResultRow("a", 1, "mae", value, "mm", 3),
+        ResultRow("b", 2, "mae", value + 1, "mm", 3),
+    ]
+
+
+def test_stage_rows_roundtrip(tmp_path):
+    store = ResultStore(str(tmp_path / "r.sqlite"))
+    run = make_run(store)
+    store.write_stage(run, 1, "a", rows(), stage_key="k1", steps=5, wall_time_s=0.1)
+    store.finish_run(run, "complete", 1.0)
+    out = store.long_rows(run)
+    assert [(r["stage"], r["eval_dataset"], r["metric"], r["value"], r["unit"]) for r in out] == [
+        (1, "a", "mae", 1.0, "mm"), (1, "b", "mae", 2.0, "mm"),
+    ]
+    assert store.runs()[0]["status"] == "complete"
+
+
+def test_unique_key_rejects_a_second_write_and_keeps_the_first(tmp_path):
+    store = ResultStore(str(tmp_path / "r.sqlite"))
+    run = make_run(store)
+    store.write_stage(run, 1, "a", rows(1.0), stage_key="k1", steps=5, wall_time_s=0.1)
+    with pytest.raises(IntegrityError):
+        store.write_stage(run, 1, "a", rows(5.0), stage_key="k1", steps=5, wall_time_s=0.1)
+    # the failed transaction wrote nothing: values are the first ones, no extra rows
+    assert [r["value"] for r in store.long_rows(run)] == [1.0, 2.0]
+
+
+def test_duplicate_inside_one_stage_rolls_back_the_whole_stage(tmp_path):
+    store = ResultStore(str(tmp_path / "r.sqlite"))
+    run = make_run(store)
+    dup = rows() + [ResultRow("a", 1, "mae", 9.0, "mm", 3)]
+    with pytest.raises(IntegrityError):
+        store.write_stage(run, 2, "b", dup, stage_key="k2", steps=5, wall_time_s=0.1)
+    assert store.long_rows(run) == []
+
+
+def test_url_normalisation(tmp_path):
+    assert normalize_url("sqlite:///:memory:") == "sqlite:///:memory:"
+    assert normalize_url(str(tmp_path / "x.db")).startswith("sqlite:////")

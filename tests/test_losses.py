@@ -1,0 +1,240 @@
+"""Tests of uncle_bench.losses against hand computations."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+from pydantic import ValidationError
+from torch import nn
+
+from uncle_bench.interfaces import Batch, DepthModel
+from uncle_bench.losses import (
+    LossWeights,
+    color_loss,
+    remove_outliers,
+    smoothness_loss,
+    sparse_depth_loss,
+    ssim,
+    structure_loss,
+    unsupervised_loss,
+)
+from uncle_bench.pose import PoseNet
+
+
+def test_color_loss_hand_computation():
+    target = torch.tensor([[[[0.0, 0.5, 1.0], [0.2, 0.2, 0.2]]]]).repeat(1, 2, 1, 1)  # (1,2,2,3)
+    recon = torch.zeros(1, 2, 2, 3)
+    recon[:, 1] = 1.0
+    # channel 0 |diff| = target; channel 1 |diff| = 1 - target
+    # per pixel sum over c = 1 everywhere -> mean 1
+    assert torch.isclose(color_loss(target, recon), torch.tensor(1.0))
+    weight = torch.tensor([[[[1.0, 0.0, 0.0], [0.0, 0.0, 2.0]]]])
+    assert torch.isclose(color_loss(target, recon, weight), torch.tensor(3.0 / 6))
+    single = torch.tensor([[[[0.1, 0.2, 0.3], [0.4, 0.5, 0.6]]]])
+    expected = (0.1 + 0.2 + 0.3 + 0.4 + 0.5 + 0.6) / 6
+    assert torch.isclose(color_loss(single, torch.zeros_like(single)), torch.tensor(expected))
+
+
+def _ssim_by_hand(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Straight-loop SSIM with reflection padding on a (H, W) image."""
+    c1, c2 = 0.01**2, 0.03**2
+    xp = F.pad(x[None, None], (1, 1, 1, 1), mode="reflect")[0, 0]
+    yp = F.pad(y[None, None], (1, 1, 1, 1), mode="reflect")[0, 0]
+    out = torch.empty_like(x)
+    for i in range(x.shape[0]):
+        for j in range(x.shape[1]):
+            a = xp[i : i + 3, j : j + 3].reshape(-1)
+            b = yp[i : i + 3, j : j + 3].reshape(-1)
+            mx, my = a.mean(), b.mean()
+            vx = (a * a).mean() - mx * mx
+            vy = (b * b).mean() - my * my
+            cxy = (a * b).mean() - mx * my
+            out[i, j] = ((2 * mx * my + c1) * (2 * cxy + c2)) / ((mx**2 + my**2 + c1) * (vx + vy + c2))
+    return out
+
+
+def test_ssim_matches_hand_loop_and_is_one_for_identical():
+    torch.manual_seed(0)
+    x = torch.rand(1, 1, 4, 5, dtype=torch.float64)
+    y = torch.rand(1, 1, 4, 5, dtype=torch.float64)
+    assert ssim(x, y).shape == (1, 1, 4, 5)
+    assert torch.allclose(ssim(x, y)[0, 0], _ssim_by_hand(x[0, 0], y[0, 0]), atol=1e-12)
+    assert torch.allclose(ssim(x, x), torch.ones_like(x), atol=1e-12)
+    assert structure_loss(x, x).abs() < 1e-12
+
+
+def test_structure_loss_formula():
+    torch.manual_seed(1)
+    x = torch.rand(2, 3, 4, 5, dtype=torch.float64)
+    y = torch.rand(2, 3, 4, 5, dtype=torch.float64)
+    s = ssim(y, x)
+    expected = torch.clamp((1 - s) / 2, 0, 1).sum(1).mean()
+    assert torch.isclose(structure_loss(x, y), expected)
+    assert structure_loss(x, y) > 0.1
+    weight = torch.zeros(2, 1, 4, 5, dtype=torch.float64)
+    assert structure_loss(x, y, weight) == 0
+
+
+def test_sparse_depth_loss_hand_and_ignores_invalid():
+    depth = torch.tensor([[[[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]]])
+    sparse = torch.tensor([[[[1.5, 0.0, 2.0], [0.0, 0.0, 100.0]]]])
+    validity = torch.tensor([[[[1.0, 0.0, 1.0], [0.0, 0.0, 0.0]]]])
+    # valid: |1 - 1.5| = 0.5, |3 - 2| = 1 -> 1.5 / 2
+    assert torch.isclose(sparse_depth_loss(depth, sparse, validity), torch.tensor(0.75))
+    # Second sample: no valid point -> contributes 0, mean over n = 2.
+    depth2 = torch.cat([depth, depth])
+    sparse2 = torch.cat([sparse, sparse])
+    validity2 = torch.cat([validity, torch.zeros_like(validity)])
+    loss = sparse_depth_loss(depth2, sparse2, validity2)
+    assert torch.isfinite(loss) and torch.isclose(loss, torch.tensor(0.375))
+    # Changing the invalid pixels changes nothing.
+    assert torch.isclose(sparse_depth_loss(depth * (1 + (1 - validity)), sparse, validity), torch.tensor(0.75))
+
+
+def test_smoothness_hand_computation():
+    depth = torch.tensor([[[[1.0, 2.0, 4.0], [1.0, 1.0, 1.0]]]])
+    image = torch.zeros(1, 3, 2, 3)
+    image[:, :, 0, 2] = 0.6  # one bright pixel top-right
+    # dx |d|: row0 [1, 2], row1 [0, 0]; image dx (mean over c): row0 [0, 0.6], row1 [0, 0]
+    x_term = (1 * 1 + 2 * math.exp(-0.6) + 0 + 0) / 4
+    # dy |d|: [0, 1, 3]; image dy: [0, 0, 0.6]
+    y_term = (0 + 1 + 3 * math.exp(-0.6)) / 3
+    assert torch.isclose(smoothness_loss(depth, image), torch.tensor(x_term + y_term))
+
+
+def test_smoothness_zero_for_constant_and_smaller_at_edges():
+    image = torch.zeros(1, 3, 8, 8)
+    image[..., 4:] = 1.0  # vertical edge between columns 3 and 4
+    assert smoothness_loss(torch.full((1, 1, 8, 8), 7.0), image) == 0
+    step_at_edge = torch.ones(1, 1, 8, 8)
+    step_at_edge[..., 4:] = 5.0
+    step_in_flat = torch.ones(1, 1, 8, 8)
+    step_in_flat[..., 2:] = 5.0  # same jump, between columns 1 and 2 (flat image there)
+    assert smoothness_loss(step_at_edge, image) < smoothness_loss(step_in_flat, image)
+    assert torch.isclose(
+        smoothness_loss(step_at_edge, image) / smoothness_loss(step_in_flat, image),
+        torch.tensor(math.exp(-1.0)),
+    )
+
+
+def test_remove_outliers_drops_point_behind_neighbour():
+    sparse = torch.zeros(1, 1, 10, 10)
+    sparse[0, 0, 5, 5] = 3.0  # foreground point
+    sparse[0, 0, 5, 7] = 5.0  # 2 m behind, within 7x7 -> outlier
+    sparse[0, 0, 3, 4] = 4.0  # 1 m behind: consistent (threshold 1.5)
+    sparse[0, 0, 0, 0] = 10.0  # far, but no nearer point within its window
+    filtered, validity = remove_outliers(sparse)
+    assert filtered.shape == sparse.shape and validity.shape == sparse.shape
+    assert filtered[0, 0, 5, 7] == 0 and validity[0, 0, 5, 7] == 0
+    for (i, j) in [(5, 5), (3, 4), (0, 0)]:
+        assert filtered[0, 0, i, j] == sparse[0, 0, i, j] and validity[0, 0, i, j] == 1
+    assert validity.sum() == 3
+    # Beyond the 7x7 window (4 columns away) the far point is kept.
+    sparse[0, 0, 5, 7] = 0.0
+    sparse[0, 0, 5, 9] = 5.0
+    _, validity = remove_outliers(sparse)
+    assert validity[0, 0, 5, 9] == 1
+    # Empty maps stay empty without NaN.
+    filtered, validity = remove_outliers(torch.zeros(2, 1, 4, 4))
+    assert filtered.sum() == 0 and validity.sum() == 0
+
+
+def test_loss_weights_defaults_and_validation():
+    w = LossWeights()
+    assert (w.w_color, w.w_structure, w.w_sparse_depth, w.w_smoothness) == (0.15, 0.95, 2.0, 2.0)
+    with pytest.raises(ValidationError):
+        LossWeights(w_color=-1)
+    with pytest.raises(ValidationError):
+        LossWeights(w_pose=0.1)
+
+
+class TinyModel(DepthModel):
+    name = "tiny-test"
+
+    def __init__(self, extra: bool = False):
+        super().__init__("outdoor", 0.5, 20.0)
+        self.depth_net = nn.Conv2d(5, 1, 3, padding=1)
+        self.pose_net = PoseNet()
+        self.extra = extra
+
+    def forward_depth(self, image, sparse_depth, validity, intrinsics):
+        x = torch.cat([image, sparse_depth / 10, validity], 1)
+        return 0.5 + 10 * torch.sigmoid(self.depth_net(x))
+
+    def forward_pose(self, image_t, image_tau):
+        return self.pose_net(image_t, image_tau)
+
+    def extra_losses(self, batch, depth):
+        if not self.extra:
+            return {}
+        return {"depth_mean": 0.01 * depth.mean()}
+
+
+def _batch(n: int = 2, h: int = 24, w: int = 32) -> Batch:
+    g = torch.Generator().manual_seed(3)
+    sparse = torch.rand(n, 1, h, w, generator=g) * 10 + 1
+    sparse = sparse * (torch.rand(n, 1, h, w, generator=g) < 0.1)
+    k = torch.tensor([[30.0, 0, w / 2], [0, 30.0, h / 2], [0, 0, 1]]).expand(n, 3, 3).clone()
+    return Batch(
+        image=torch.rand(n, 3, h, w, generator=g),
+        prev=torch.rand(n, 3, h, w, generator=g),
+        next=torch.rand(n, 3, h, w, generator=g),
+        sparse_depth=sparse,
+        validity=(sparse > 0).float(),
+        intrinsics=k,
+    )
+
+
+def test_unsupervised_loss_terms_total_and_gradients():
+    torch.manual_seed(0)
+    model = TinyModel(extra=True)
+    batch = _batch()
+    weights = LossWeights()
+    total, terms, depth = unsupervised_loss(model, batch, weights)
+    assert set(terms) == {"color", "structure", "sparse_depth", "smoothness", "depth_mean"}
+    assert depth.shape == (2, 1, 24, 32)
+    assert torch.isclose(total, sum(terms.values()))
+    for value in terms.values():
+        assert value.dim() == 0 and torch.isfinite(value)
+    # The sparse term is the weighted L1 against the outlier-filtered target.
+    target, validity = remove_outliers(batch.sparse_depth)
+    expected = weights.w_sparse_depth * sparse_depth_loss(depth, target, validity)
+    assert torch.isclose(terms["sparse_depth"], expected)
+    assert torch.isclose(terms["smoothness"], weights.w_smoothness * smoothness_loss(depth, batch.image))
+    total.backward()
+    depth_grads = [p.grad for p in model.depth_parameters()]
+    pose_grads = [p.grad for p in model.pose_parameters()]
+    assert all(g is not None for g in depth_grads) and any(g.abs().sum() > 0 for g in depth_grads)
+    assert any(g is not None and g.abs().sum() > 0 for g in pose_grads)
+    assert model.pose_net.decoder.weight.grad.abs().sum() > 0
+
+
+def test_unsupervised_loss_weights_scale_terms_and_outlier_switch():
+    torch.manual_seed(0)
+    model = TinyModel()
+    batch = _batch()
+    # Put an outlier: a far point right next to a near one.
+    batch.sparse_depth[0, 0, 10, 10] = 2.0
+    batch.sparse_depth[0, 0, 10, 11] = 15.0
+    batch.validity = (batch.sparse_depth > 0).float()
+    ones = LossWeights(w_color=1, w_structure=1, w_sparse_depth=1, w_smoothness=1)
+    _, base, _ = unsupervised_loss(model, batch, ones)
+    double = LossWeights(w_color=2, w_structure=3, w_sparse_depth=4, w_smoothness=5)
+    _, scaled, _ = unsupervised_loss(model, batch, double)
+    for name, factor in [("color", 2), ("structure", 3), ("sparse_depth", 4), ("smoothness", 5)]:
+        assert torch.isclose(scaled[name], factor * base[name], rtol=1e-5)
+    _, raw, depth = unsupervised_loss(model, batch, ones, outlier_removal=False)
+    assert torch.isclose(raw["sparse_depth"], sparse_depth_loss(depth, batch.sparse_depth, batch.validity))
+    assert not torch.isclose(raw["sparse_depth"], base["sparse_depth"])
+
+
+def test_unsupervised_loss_rejects_clashing_extra_term():
+    class Clash(TinyModel):
+        def extra_losses(self, batch, depth):
+            return {"color": depth.mean()}
+
+    with pytest.raises(ValueError, match="color"):
+        unsupervised_loss(Clash(), _batch(), LossWeights())
