@@ -75,13 +75,16 @@ def run(
     device: Optional[str] = typer.Option(None, "--device", help="cpu | cuda | auto"),
     set_items: List[str] = typer.Option([], "--set", help="override, e.g. train.batch_size=8"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bars"),
+    resume: Optional[str] = typer.Option(
+        None, "--resume", help="continue this run id after its last finished stage"
+    ),
 ) -> None:
     """Train a model through a sequence and evaluate after every stage."""
     from tqdm import tqdm
 
     from uncle_bench.evaluation import METRICS
     from uncle_bench.report import format_matrix, format_summary
-    from uncle_bench.runner import run_sequence
+    from uncle_bench.runner import resume_run, run_sequence
 
     overrides: dict = {}
     if model:
@@ -94,10 +97,15 @@ def run(
         overrides["seed"] = seed
     if device:
         overrides["device"] = device
+    progress = None if quiet else (lambda it=None, **kw: tqdm(it, leave=True, dynamic_ncols=True, **kw))
     try:
-        cfg = build_config(preset=preset, config_file=config, overrides=overrides, set_items=set_items)
-        progress = None if quiet else (lambda it=None, **kw: tqdm(it, leave=True, dynamic_ncols=True, **kw))
-        result = run_sequence(cfg, db_url=db, workdir=workdir, progress=progress, echo=typer.echo)
+        if resume:
+            if overrides or config or preset or set_items:
+                _fail("--resume takes the run's stored configuration; drop the other run options")
+            result = resume_run(resume, db_url=db, workdir=workdir, progress=progress, echo=typer.echo)
+        else:
+            cfg = build_config(preset=preset, config_file=config, overrides=overrides, set_items=set_items)
+            result = run_sequence(cfg, db_url=db, workdir=workdir, progress=progress, echo=typer.echo)
     except (ConfigError, PluginError, ValueError, FileNotFoundError, RuntimeError) as exc:
         _fail(str(exc))
     typer.echo("")

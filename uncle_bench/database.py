@@ -15,7 +15,6 @@ transaction, so a crash leaves whole stages or nothing.
 from __future__ import annotations
 
 import datetime as dt
-import json
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
@@ -197,7 +196,23 @@ class ResultStore:
             run.wall_time_s = wall_time_s
             run.finished_at = _now()
 
+    def mark_running(self, run_id: str) -> None:
+        """Set a run back to ``running`` (on resume)."""
+        with Session(self.engine) as session, session.begin():
+            run = session.get(Run, run_id)
+            if run is None:
+                raise KeyError(f"no run {run_id!r} in {self.url}")
+            run.status = "running"
+
     # -- reading ------------------------------------------------------------------------------
+
+    def stages(self, run_id: str) -> list[dict[str, Any]]:
+        with Session(self.engine) as session:
+            stmt = select(StageRow).where(StageRow.run_id == run_id).order_by(StageRow.stage)
+            return [
+                {c.name: getattr(r, c.name) for c in StageRow.__table__.columns}
+                for r in session.scalars(stmt)
+            ]
 
     def runs(self) -> list[dict[str, Any]]:
         with Session(self.engine) as session:
@@ -236,7 +251,3 @@ class ResultStore:
                     }
                 )
         return out
-
-
-def dumps_config(config: Any) -> str:
-    return json.dumps(config, sort_keys=True)

@@ -32,7 +32,7 @@ from uncle_bench.io import atomic_torch_save
 from uncle_bench.losses import unsupervised_loss
 from uncle_bench.metrics import summarize
 from uncle_bench.plugins import Registry, get_registry
-from uncle_bench.seeding import derive_seed, rng_state, seed_everything
+from uncle_bench.seeding import derive_seed, rng_state, seed_everything, set_rng_state
 from uncle_bench.training import make_optimizer, train_stage
 
 
@@ -141,6 +141,35 @@ def run_sequence(
     echo: Callable[[str], None] | None = None,
 ) -> RunResult:
     """Train and evaluate ``config`` end to end; every finished stage is in the database."""
+    return _execute(config, db_url=db_url, workdir=workdir, registry=registry,
+                    progress=progress, echo=echo, resume_id=None)
+
+
+def resume_run(
+    run_id: str,
+    *,
+    db_url: str,
+    workdir: str | Path,
+    registry: Registry | None = None,
+    progress: Callable | None = None,
+    echo: Callable[[str], None] | None = None,
+) -> RunResult:
+    """Continue run ``run_id`` after its last finished stage, with the configuration stored in
+    the database and the model, optimizer, strategy and RNG state of that stage's checkpoint.
+    Finished stages are neither retrained nor rewritten."""
+    store = ResultStore(db_url)
+    try:
+        runs = {r["id"]: r for r in store.runs()}
+    finally:
+        store.close()
+    if run_id not in runs:
+        raise ValueError(f"no run {run_id!r} in {db_url}")
+    config = RunConfig.model_validate(runs[run_id]["config"])
+    return _execute(config, db_url=db_url, workdir=workdir, registry=registry,
+                    progress=progress, echo=echo, resume_id=run_id)
+
+
+def _execute(config, *, db_url, workdir, registry, progress, echo, resume_id) -> RunResult:
     registry = registry or get_registry()
     echo = echo or (lambda _msg: None)
     start = time.perf_counter()
@@ -165,25 +194,47 @@ def run_sequence(
 
     store = ResultStore(db_url)
     names = [a.name for a in adapters]
-    run_id = store.create_run(
-        model=config.model.name,
-        strategy=config.strategy.name,
-        sequence=config.sequence,
-        datasets=names,
-        seed=config.seed,
-        preset=config.preset,
-        config=config.model_dump(mode="json"),
-        config_hash=config.hash(),
-        harness_version=uncle_bench.__version__,
-        torch_version=torch.__version__,
-        device=f"{device.type} ({platform.machine()}, {torch.get_num_threads()} threads)"
-        if device.type == "cpu"
-        else f"cuda ({torch.cuda.get_device_name(device)})",
-        plugins=plugin_provenance(registry, config, names),
-    )
+    done_stages: dict[int, dict] = {}
+    if resume_id is None:
+        run_id = store.create_run(
+            model=config.model.name,
+            strategy=config.strategy.name,
+            sequence=config.sequence,
+            datasets=names,
+            seed=config.seed,
+            preset=config.preset,
+            config=config.model_dump(mode="json"),
+            config_hash=config.hash(),
+            harness_version=uncle_bench.__version__,
+            torch_version=torch.__version__,
+            device=describe_device(device),
+            plugins=plugin_provenance(registry, config, names),
+        )
+    else:
+        run_id = resume_id
+        done_stages = {s["stage"]: s for s in store.stages(run_id)}
+        store.mark_running(run_id)
     run_dir = Path(workdir) / "runs" / run_id
     run_dir.mkdir(parents=True, exist_ok=True)
     echo(f"run {run_id}: {config.model.name} / {config.strategy.name} on {' -> '.join(names)}")
+
+    previous_key = ""
+    first = 1
+    trained = [k for k in done_stages if k >= 1]
+    if trained:
+        last = max(trained)
+        if sorted(trained) != list(range(1, last + 1)):
+            raise ValueError(f"run {run_id}: finished stages {sorted(trained)} are not contiguous")
+        ckpt_path = done_stages[last]["checkpoint"]
+        if not ckpt_path or not Path(ckpt_path).is_file():
+            raise FileNotFoundError(f"run {run_id}: checkpoint of stage {last} not found at {ckpt_path}")
+        state = torch.load(ckpt_path, map_location=device, weights_only=False)
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        strategy.load_state_dict(state["strategy"])
+        set_rng_state(state["rng"])
+        previous_key, first = state["stage_key"], last + 1
+        echo(f"resuming after stage {last} from {ckpt_path}")
 
     def loss_fn(m, batch):
         return unsupervised_loss(m, batch, config.loss, outlier_removal=config.train.outlier_removal)
@@ -191,15 +242,16 @@ def run_sequence(
     status = "failed"
     keys: list[str] = []
     try:
-        if config.eval.untrained:
+        if config.eval.untrained and 0 not in done_stages and first == 1:
             t0 = time.perf_counter()
             rows = _evaluate_all(model, adapters, device, config, progress)
-            store.write_stage(
-                run_id, 0, None, rows, stage_key=stable_hash({"untrained": config.identity()["model"], "seed": config.seed}),
-                steps=0, wall_time_s=time.perf_counter() - t0,
-            )
-        previous_key = ""
+            untrained_key = stable_hash({"untrained": config.identity()["model"], "seed": config.seed})
+            store.write_stage(run_id, 0, None, rows, stage_key=untrained_key, steps=0,
+                              wall_time_s=time.perf_counter() - t0)
         for k, adapter in enumerate(adapters, start=1):
+            if k < first:
+                keys.append(done_stages[k]["stage_key"])
+                continue
             t0 = time.perf_counter()
             key = stage_key(previous_key, config, adapter, k)
             torch.manual_seed(derive_seed(config.seed, "stage", k))
@@ -245,10 +297,8 @@ def run_sequence(
                 checkpoint,
             )
             rows = _evaluate_all(model, adapters, device, config, progress)
-            store.write_stage(
-                run_id, k, adapter.name, rows, stage_key=key, steps=log.steps,
-                wall_time_s=time.perf_counter() - t0, checkpoint=str(checkpoint),
-            )
+            store.write_stage(run_id, k, adapter.name, rows, stage_key=key, steps=log.steps,
+                              wall_time_s=time.perf_counter() - t0, checkpoint=str(checkpoint))
             keys.append(key)
             previous_key = key
             mae = {r.eval_dataset: r.value for r in rows if r.metric == "mae"}
@@ -261,6 +311,12 @@ def run_sequence(
     store.close()
     summary = {m: summarize(matrices[m][1:]) for m in METRICS}
     return RunResult(run_id, names, matrices, summary, time.perf_counter() - start, keys)
+
+
+def describe_device(device: torch.device) -> str:
+    if device.type == "cuda":
+        return f"cuda ({torch.cuda.get_device_name(device)})"
+    return f"cpu ({platform.machine()}, {torch.get_num_threads()} threads)"
 
 
 def result_matrices(rows: list[dict[str, Any]], datasets: list[str]) -> dict[str, np.ndarray]:

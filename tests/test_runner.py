@@ -1,0 +1,91 @@
+"""The runner end to end on an in-test dataset plugin: rows, provenance, determinism, resume."""
+
+import numpy as np
+import pytest
+import torch
+
+import fake_datasets
+from uncle_bench import runner as runner_module
+from uncle_bench.config import build_config
+from uncle_bench.database import ResultStore
+from uncle_bench.plugins import PluginSource, load_registry
+from uncle_bench.runner import resume_run, run_sequence
+
+
+@pytest.fixture
+def registry():
+    return load_registry(extra_plugins=[(fake_datasets, PluginSource("fake-datasets", "0.0", "fake"))])
+
+
+def smoke(**extra):
+    return build_config(preset="smoke", overrides={"model": "scaffold-unet", "sequence": "fake-abc", **extra})
+
+
+def test_run_writes_every_a_jk_with_provenance(tmp_path, registry):
+    db = str(tmp_path / "r.sqlite")
+    result = run_sequence(smoke(), db_url=db, workdir=tmp_path / "w", registry=registry)
+    store = ResultStore(db)
+    rows = store.long_rows(result.run_id)
+    trained = [r for r in rows if r["stage"] >= 1]
+    for metric in ("mae", "rmse", "imae", "irmse"):
+        assert len([r for r in trained if r["metric"] == metric]) == 9  # 3 stages x 3 datasets
+    assert len([r for r in rows if r["stage"] == 0]) == 12  # untrained reference
+    assert {r["unit"] for r in rows if r["metric"] == "mae"} == {"mm"}
+    assert {r["unit"] for r in rows if r["metric"] == "irmse"} == {"1/km"}
+    run = store.runs()[0]
+    assert run["status"] == "complete" and run["torch_version"] == torch.__version__
+    assert run["config_hash"] == smoke().hash()
+    assert {p["name"] for p in run["plugins"]} == {"scaffold-unet", "finetune", "fake-a", "fake-b", "fake-c"}
+    assert {p["distribution"] for p in run["plugins"] if p["kind"] == "datasets"} == {"fake-datasets"}
+    stages = store.stages(result.run_id)
+    assert [s["stage"] for s in stages] == [0, 1, 2, 3]
+    assert len({s["stage_key"] for s in stages}) == 4
+    assert all(s["steps"] == 6 for s in stages[1:])
+    assert result.matrices["mae"].shape == (4, 3)
+    assert not np.isnan(result.matrices["mae"]).any()
+    assert set(result.summary["mae"]) == {"average_forgetting_pct", "average_performance", "spto"}
+
+
+def test_same_seed_same_numbers_other_seed_other_numbers(tmp_path, registry):
+    a = run_sequence(smoke(), db_url=str(tmp_path / "a.sqlite"), workdir=tmp_path / "w", registry=registry)
+    b = run_sequence(smoke(), db_url=str(tmp_path / "b.sqlite"), workdir=tmp_path / "w", registry=registry)
+    c = run_sequence(smoke(seed=1), db_url=str(tmp_path / "c.sqlite"), workdir=tmp_path / "w", registry=registry)
+    for metric in a.matrices:
+        np.testing.assert_array_equal(a.matrices[metric], b.matrices[metric])
+    assert not np.array_equal(a.matrices["mae"][1:], c.matrices["mae"][1:])
+    assert a.stage_keys == b.stage_keys != c.stage_keys
+
+
+def test_crash_keeps_finished_stages_and_resume_matches_an_uninterrupted_run(tmp_path, registry, monkeypatch):
+    reference = run_sequence(smoke(), db_url=str(tmp_path / "ref.sqlite"), workdir=tmp_path / "w", registry=registry)
+
+    db = str(tmp_path / "r.sqlite")
+    real_train = runner_module.train_stage
+
+    def crash_in_stage_3(model, strategy, ctx, *args, **kwargs):
+        if ctx.stage == 3:
+            raise RuntimeError("simulated crash")
+        return real_train(model, strategy, ctx, *args, **kwargs)
+
+    monkeypatch.setattr(runner_module, "train_stage", crash_in_stage_3)
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        run_sequence(smoke(), db_url=db, workdir=tmp_path / "w", registry=registry)
+    store = ResultStore(db)
+    run = store.runs()[0]
+    assert run["status"] == "failed"
+    assert [s["stage"] for s in store.stages(run["id"])] == [0, 1, 2]  # finished stages kept
+
+    monkeypatch.setattr(runner_module, "train_stage", real_train)
+    resumed = resume_run(run["id"], db_url=db, workdir=tmp_path / "w", registry=registry)
+    assert resumed.run_id == run["id"]
+    assert ResultStore(db).runs()[0]["status"] == "complete"
+    for metric in reference.matrices:
+        np.testing.assert_array_equal(resumed.matrices[metric], reference.matrices[metric])
+    assert resumed.stage_keys == reference.stage_keys
+
+
+def test_unknown_names_fail_before_any_training(tmp_path, registry):
+    with pytest.raises(KeyError, match="Did you mean 'fake-abc'"):
+        run_sequence(smoke(sequence="fake-abd"), db_url=str(tmp_path / "x.sqlite"), workdir=tmp_path, registry=registry)
+    with pytest.raises(ValueError, match="strategy 'finetune': invalid strategy.params"):
+        run_sequence(smoke(strategy={"name": "finetune", "params": {"lam": 1}}), db_url=str(tmp_path / "x.sqlite"), workdir=tmp_path, registry=registry)
