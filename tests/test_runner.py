@@ -89,3 +89,18 @@ def test_unknown_names_fail_before_any_training(tmp_path, registry):
         run_sequence(smoke(sequence="fake-abd"), db_url=str(tmp_path / "x.sqlite"), workdir=tmp_path, registry=registry)
     with pytest.raises(ValueError, match="strategy 'finetune': invalid strategy.params"):
         run_sequence(smoke(strategy={"name": "finetune", "params": {"lam": 1}}), db_url=str(tmp_path / "x.sqlite"), workdir=tmp_path, registry=registry)
+
+
+def test_stage_one_can_start_from_a_checkpoint(tmp_path, registry):
+    first = run_sequence(smoke(), db_url=str(tmp_path / "a.sqlite"), workdir=tmp_path / "w", registry=registry)
+    ckpt = ResultStore(str(tmp_path / "a.sqlite")).stages(first.run_id)[3]["checkpoint"]
+    cfg = smoke(model={"name": "scaffold-unet", "checkpoint": ckpt})
+    cont = run_sequence(cfg, db_url=str(tmp_path / "b.sqlite"), workdir=tmp_path / "w", registry=registry)
+    # the untrained row of the continued run is the final row of the first run
+    np.testing.assert_allclose(cont.matrices["mae"][0], first.matrices["mae"][3], rtol=1e-6)
+    with pytest.raises(ValueError, match="expected 'scaffold-unet'"):
+        from uncle_bench.io import atomic_torch_save
+
+        bad = tmp_path / "bad.pt"
+        atomic_torch_save({"model": "kbnet", "setting": "indoor", "state_dict": {}}, bad)
+        run_sequence(smoke(model={"name": "scaffold-unet", "checkpoint": str(bad)}), db_url=str(tmp_path / "c.sqlite"), workdir=tmp_path / "w", registry=registry)

@@ -285,7 +285,15 @@ class DepthModel(nn.Module, abc.ABC):
         )
 
     def restore(self, path: str) -> dict[str, Any]:
+        """Load a file written by :meth:`save`, or a runner's stage checkpoint (``stage-K.pt``)."""
         payload = torch.load(path, map_location="cpu", weights_only=False)
+        if isinstance(payload, dict) and "model_name" in payload and "model" in payload:
+            payload = {  # a stage checkpoint of the runner
+                "model": payload["model_name"],
+                "setting": payload.get("setting"),
+                "state_dict": payload["model"],
+                "extra": {"stage": payload.get("stage"), "stage_key": payload.get("stage_key")},
+            }
         if not isinstance(payload, dict) or "state_dict" not in payload:
             raise ValueError(f"{path}: not an uncle-bench checkpoint (no 'state_dict' key)")
         if payload.get("model") != self.name or payload.get("setting") != self.setting:
