@@ -1,0 +1,260 @@
+"""Adapters for the six real datasets in the common UnCLe on-disk format.
+
+Every official setup script converts its dataset to parallel **file lists** (one path per line,
+line i of each list describing the same sample; paths absolute or relative to ``root``):
+
+* training: ``*_image*.txt`` (a PNG triplet ``[I_{t-1} | I_t | I_{t+1}]`` side by side, width 3W),
+  ``*_sparse_depth*.txt`` (uint16 PNG, metres x 256, 0 = none), ``*_intrinsics*.txt`` (``.npy``
+  3x3, 4x4 accepted and sliced);
+* evaluation: single images, sparse depth, intrinsics and ``*_ground_truth*.txt`` (uint16 PNG /256).
+
+List locations differ between the setup scripts and the training scripts of the official code
+(``shared/spec/official-code.md`` §1.3), so each list is looked up among several candidates, the
+short names the training scripts read first; ``options`` may name any list explicitly
+(``train_image``, ``train_sparse_depth``, ``train_intrinsics``, ``eval_image``,
+``eval_sparse_depth``, ``eval_intrinsics``, ``eval_ground_truth``), and ``max_train`` /
+``max_eval`` keep only the first lines. A missing list or file is an error naming it.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+from typing import ClassVar
+
+import cv2
+import numpy as np
+import torch
+
+from uncle_bench.interfaces import DatasetAdapter, EvalProtocol, EvalSample, TrainSample
+
+ROLES = {
+    "train_image": ("training", "train", "image"),
+    "train_sparse_depth": ("training", "train", "sparse_depth"),
+    "train_intrinsics": ("training", "train", "intrinsics"),
+    "eval_image": ("testing", "test", "image"),
+    "eval_sparse_depth": ("testing", "test", "sparse_depth"),
+    "eval_intrinsics": ("testing", "test", "intrinsics"),
+    "eval_ground_truth": ("testing", "test", "ground_truth"),
+}
+OPTIONS = set(ROLES) | {"max_train", "max_eval"}
+
+
+def read_image(path: Path) -> np.ndarray:
+    """RGB uint8 ``(H, W, 3)``."""
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise FileNotFoundError(f"cannot read image {path}")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def read_depth(path: Path) -> np.ndarray:
+    """Depth in metres from a 16-bit PNG storing metres x 256 (0 = invalid)."""
+    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if raw is None:
+        raise FileNotFoundError(f"cannot read depth PNG {path}")
+    if raw.ndim != 2 or raw.dtype != np.uint16:
+        raise ValueError(f"{path}: expected a single-channel uint16 PNG (metres x 256), got {raw.dtype} {raw.shape}")
+    return raw.astype(np.float32) / 256.0
+
+
+def read_intrinsics(path: Path) -> np.ndarray:
+    if path.suffix == ".npy":
+        K = np.load(path)
+    else:
+        K = np.loadtxt(path)
+    K = np.asarray(K, dtype=np.float32)
+    if K.shape == (4, 4):
+        K = K[:3, :3]
+    if K.shape != (3, 3):
+        raise ValueError(f"{path}: intrinsics must be 3x3 (or 4x4), got shape {K.shape}")
+    return K
+
+
+def _image_tensor(rgb: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))).float().div_(255.0)
+
+
+class FileListAdapter(DatasetAdapter):
+    """Base class: a subclass sets ``name``, ``setting``, ``protocol``, ``train_crop`` and the list
+    ``candidates`` (per role, paths relative to ``root``)."""
+
+    candidates: ClassVar[dict[str, list[str]]] = {}
+
+    def __init__(self, root=None, options=None):
+        super().__init__(root, options)
+        unknown = set(self.options) - OPTIONS
+        if unknown:
+            raise ValueError(f"dataset {self.name!r}: unknown option(s) {sorted(unknown)}; expected {sorted(OPTIONS)}")
+        self._lists: dict[str, list[Path]] | None = None
+
+    def _default_candidates(self, role: str) -> list[str]:
+        split_dir, split, kind = ROLES[role]
+        short = self.name
+        return [f"{split_dir}/{short}/{short}_{split}_{kind}.txt", *self.candidates.get(role, [])]
+
+    def _find(self, role: str) -> Path:
+        if self.root is None:
+            raise FileNotFoundError(
+                f"dataset {self.name!r} needs a data root: set data.datasets.{self.name}.root"
+            )
+        root = Path(self.root)
+        if role in self.options:
+            path = Path(self.options[role])
+            path = path if path.is_absolute() else root / path
+            if not path.is_file():
+                raise FileNotFoundError(f"dataset {self.name!r}: list {role} not found at {path}")
+            return path
+        tried = [root / c for c in self._default_candidates(role)]
+        for path in tried:
+            if path.is_file():
+                return path
+        raise FileNotFoundError(
+            f"dataset {self.name!r}: no {role} list under {root}; tried "
+            + ", ".join(str(t) for t in tried)
+        )
+
+    def _read_list(self, path: Path, limit: int | None) -> list[Path]:
+        root = Path(self.root)
+        lines = [ln.strip() for ln in path.read_text().splitlines() if ln.strip()]
+        if limit:
+            lines = lines[:limit]
+        return [Path(ln) if Path(ln).is_absolute() else root / ln for ln in lines]
+
+    def prepare(self) -> None:
+        if self._lists is not None:
+            return
+        lists = {}
+        for role in ROLES:
+            limit = self.options.get("max_train" if role.startswith("train") else "max_eval")
+            lists[role] = self._read_list(self._find(role), limit)
+        for split in ("train", "eval"):
+            lengths = {r: len(v) for r, v in lists.items() if r.startswith(split)}
+            if len(set(lengths.values())) != 1:
+                raise ValueError(f"dataset {self.name!r}: {split} lists differ in length: {lengths}")
+        self._lists = lists
+
+    @property
+    def lists(self) -> dict[str, list[Path]]:
+        self.prepare()
+        assert self._lists is not None
+        return self._lists
+
+    def num_train(self) -> int:
+        return len(self.lists["train_image"])
+
+    def num_eval(self) -> int:
+        return len(self.lists["eval_image"])
+
+    def train_sample(self, index: int) -> TrainSample:
+        lists = self.lists
+        triplet = read_image(lists["train_image"][index])
+        if triplet.shape[1] % 3:
+            raise ValueError(f"{lists['train_image'][index]}: triplet width {triplet.shape[1]} is not divisible by 3")
+        prev, cur, nxt = np.split(triplet, 3, axis=1)
+        sparse = read_depth(lists["train_sparse_depth"][index])
+        if sparse.shape != cur.shape[:2]:
+            raise ValueError(f"{lists['train_sparse_depth'][index]}: size {sparse.shape} != image {cur.shape[:2]}")
+        return TrainSample(
+            image=_image_tensor(cur), prev=_image_tensor(prev), next=_image_tensor(nxt),
+            sparse_depth=torch.from_numpy(sparse)[None],
+            intrinsics=torch.from_numpy(_cached_intrinsics(str(lists["train_intrinsics"][index]))),
+            key=f"train/{index}", dataset=self.name,
+        )
+
+    def eval_sample(self, index: int) -> EvalSample:
+        lists = self.lists
+        image = read_image(lists["eval_image"][index])
+        sparse = read_depth(lists["eval_sparse_depth"][index])
+        gt = read_depth(lists["eval_ground_truth"][index])
+        return EvalSample(
+            image=_image_tensor(image), sparse_depth=torch.from_numpy(sparse)[None],
+            intrinsics=torch.from_numpy(_cached_intrinsics(str(lists["eval_intrinsics"][index]))),
+            ground_truth=torch.from_numpy(gt)[None], key=f"eval/{index}", dataset=self.name,
+        )
+
+    def fingerprint(self):
+        return {"name": self.name, "root": str(self.root), "options": self.options,
+                "num_train": self.num_train(), "num_eval": self.num_eval()}
+
+
+@lru_cache(maxsize=4096)
+def _cached_intrinsics(path: str) -> np.ndarray:
+    return read_intrinsics(Path(path))
+
+
+class NYUv2(FileListAdapter):
+    name = "nyu_v2"
+    setting = "indoor"
+    protocol = EvalProtocol(0.2, 5.0, None)
+    train_crop = (416, 512)
+    candidates = {
+        f"{s}_{k}": [f"{d}/nyu_v2/{'unsupervised/' if s == 'train' else ''}nyu_v2_{t}_{k}_corner.txt"]
+        for s, d, t in (("train", "training", "train"), ("eval", "testing", "test"))
+        for k in ("image", "sparse_depth", "intrinsics", "ground_truth")
+    }
+
+
+class ScanNet(FileListAdapter):
+    name = "scannet"
+    setting = "indoor"
+    protocol = EvalProtocol(0.2, 5.0, None)
+    train_crop = (416, 512)
+    candidates = {
+        "train_image": ["training/scannet/unsupervised/scannet_train_images_fast-subset.txt",
+                        "training/scannet/unsupervised/scannet_train_images_fast.txt"],
+        "train_sparse_depth": ["training/scannet/unsupervised/scannet_train_sparse_depth_fast-subset.txt",
+                               "training/scannet/unsupervised/scannet_train_sparse_depth_fast.txt"],
+        "train_intrinsics": ["training/scannet/unsupervised/scannet_train_intrinsics_fast-subset.txt",
+                             "training/scannet/unsupervised/scannet_train_intrinsics_fast.txt"],
+        **{f"eval_{k}": [f"testing/scannet/scannet_test_{k}_fast.txt", f"testing/scannet/scannet_test_{k}s_fast.txt"]
+           for k in ("image", "sparse_depth", "intrinsics", "ground_truth")},
+    }
+
+
+class VOID(FileListAdapter):
+    name = "void"
+    setting = "indoor"
+    protocol = EvalProtocol(0.2, 5.0, None)
+    train_crop = (416, 512)
+    candidates = {
+        **{f"train_{k}": [f"training/void/unsupervised/void_train_{k}_1500.txt"] for k in ("image", "sparse_depth", "intrinsics")},
+        **{f"eval_{k}": [f"testing/void/void_test_{k}_1500.txt"] for k in ("image", "sparse_depth", "intrinsics", "ground_truth")},
+    }
+
+
+class KITTI(FileListAdapter):
+    name = "kitti"
+    setting = "outdoor"
+    protocol = EvalProtocol(1e-3, 100.0, (240, 1216))
+    train_crop = (320, 768)
+    candidates = {
+        "train_image": ["training/kitti/unsupervised/kitti_train_images.txt"],
+        "train_sparse_depth": ["training/kitti/unsupervised/kitti_train_sparse_depth.txt"],
+        "train_intrinsics": ["training/kitti/unsupervised/kitti_train_intrinsics.txt"],
+        # KITTI's test split has no ground truth: evaluation uses the 1000 val_selection_cropped
+        **{f"eval_{k}": [f"validation/kitti/kitti_val_{k}.txt"] for k in ("image", "sparse_depth", "intrinsics", "ground_truth")},
+    }
+
+
+class VirtualKITTI(FileListAdapter):
+    name = "vkitti"
+    setting = "outdoor"
+    protocol = EvalProtocol(1e-3, 100.0, (240, 1216))
+    train_crop = (320, 768)
+    candidates = {
+        **{f"train_{k}": [f"training/virtual_kitti-kitti/unsupervised/vkitti_train_{k}-all.txt"] for k in ("image", "sparse_depth", "intrinsics")},
+        **{f"eval_{k}": [f"testing/virtual_kitti-kitti/vkitti_test_{k}-all.txt"] for k in ("image", "sparse_depth", "intrinsics", "ground_truth")},
+    }
+
+
+class Waymo(FileListAdapter):
+    """Waymo has no official setup script: provide lists in the common format yourself."""
+
+    name = "waymo"
+    setting = "outdoor"
+    protocol = EvalProtocol(1e-3, 80.0, (768, 1920))
+    train_crop = (800, 640)
+
+
+REAL_DATASETS = [NYUv2, ScanNet, VOID, KITTI, VirtualKITTI, Waymo]
