@@ -28,7 +28,12 @@ class _Fake(DatasetAdapter):
         return 3
 
     def train_sample(self, i):
-        return TrainSample(self._img(i), self._img(i + 1), self._img(i + 2), self._sparse(i), K.clone(), f"train/{i}", self.name)
+        step = torch.eye(4)
+        step[0, 3] = 0.1
+        back = torch.eye(4)
+        back[0, 3] = -0.1
+        return TrainSample(self._img(i), self._img(i + 1), self._img(i + 2), self._sparse(i), K.clone(),
+                           f"train/{i}", self.name, pose_prev=step, pose_next=back)
 
     def eval_sample(self, i):
         gt = torch.full((1, H, W), self.depth) + 0.1 * self._img(50 + i)[:1]

@@ -79,6 +79,10 @@ class TrainConfig(_Strict):
     weight_decay_depth: float = Field(default=0.0, ge=0)
     weight_decay_pose: float = Field(default=0.0, ge=0)
     outlier_removal: bool = True
+    pose: Literal["network", "dataset"] = Field(
+        default="network",
+        description="relative poses from the model's pose network, or given by the dataset",
+    )
     log_every: int = Field(default=10, ge=1, description="steps between loss read-outs")
 
     @field_validator("schedule")
@@ -165,6 +169,7 @@ PRESETS: dict[str, dict[str, Any]] = {
             "batch_size": 8,
             "crop": "none",
             "log_every": 20,
+            "pose": "dataset",
         },
         "loss": {"w_smoothness": 0.1},
         "data": {"common_options": {"num_train": 384, "num_eval": 64}},
@@ -176,6 +181,7 @@ PRESETS: dict[str, dict[str, Any]] = {
             "batch_size": 4,
             "crop": "none",
             "log_every": 2,
+            "pose": "dataset",
         },
         "loss": {"w_smoothness": 0.1},
         "data": {"common_options": {"num_train": 12, "num_eval": 4}},

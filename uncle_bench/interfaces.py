@@ -67,7 +67,10 @@ class TrainSample:
     """One training triplet. ``image`` is I_t; ``prev``/``next`` are I_{t-1}/I_{t+1}.
 
     ``key`` identifies the sample inside its dataset (a stable string: a replay buffer stores keys,
-    not pixels). ``dataset`` is the registered dataset name.
+    not pixels). ``dataset`` is the registered dataset name. ``pose_prev``/``pose_next`` are the
+    relative poses g_{t-1,t}, g_{t+1,t} ``(4, 4)`` when the dataset knows them (odometry, or the
+    synthetic twins' exact camera path), else ``None``; they are used only with
+    ``train.pose = "dataset"`` (the paper: "g is given or estimated by a pose network").
     """
 
     image: torch.Tensor  # (3, H, W) in [0, 1]
@@ -77,6 +80,8 @@ class TrainSample:
     intrinsics: torch.Tensor  # (3, 3)
     key: str = ""
     dataset: str = ""
+    pose_prev: torch.Tensor | None = None  # (4, 4)
+    pose_next: torch.Tensor | None = None  # (4, 4)
 
     @property
     def validity(self) -> torch.Tensor:
@@ -115,11 +120,15 @@ class Batch:
     intrinsics: torch.Tensor  # (N, 3, 3)
     keys: list[str] = field(default_factory=list)
     dataset: str = ""
+    pose_prev: torch.Tensor | None = None  # (N, 4, 4), when every sample has one
+    pose_next: torch.Tensor | None = None  # (N, 4, 4)
 
     def to(self, device: torch.device | str) -> "Batch":
+        names = ("image", "prev", "next", "sparse_depth", "validity", "intrinsics", "pose_prev", "pose_next")
         move = {
             name: getattr(self, name).to(device, non_blocking=True)
-            for name in ("image", "prev", "next", "sparse_depth", "validity", "intrinsics")
+            for name in names
+            if getattr(self, name) is not None
         }
         return replace(self, **move)
 
@@ -132,6 +141,7 @@ def collate(samples: Sequence[TrainSample]) -> Batch:
     if not samples:
         raise ValueError("collate() needs at least one sample")
     sparse = torch.stack([s.sparse_depth for s in samples])
+    has_pose = all(s.pose_prev is not None and s.pose_next is not None for s in samples)
     return Batch(
         image=torch.stack([s.image for s in samples]),
         prev=torch.stack([s.prev for s in samples]),
@@ -141,6 +151,8 @@ def collate(samples: Sequence[TrainSample]) -> Batch:
         intrinsics=torch.stack([s.intrinsics for s in samples]),
         keys=[s.key for s in samples],
         dataset=samples[0].dataset,
+        pose_prev=torch.stack([s.pose_prev for s in samples]) if has_pose else None,
+        pose_next=torch.stack([s.pose_next for s in samples]) if has_pose else None,
     )
 
 

@@ -176,6 +176,7 @@ def unsupervised_loss(
     outlier_removal: bool = True,
     *,
     clamp_sparse_depth: bool = False,
+    pose_source: str = "network",
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor]:
     """The unsupervised loss of ``model`` on one ``batch``.
 
@@ -190,6 +191,9 @@ def unsupervised_loss(
     * ``smoothness = w_smoothness Lsm(d, I_t)``  (:func:`smoothness_loss`)
     * plus every term of ``model.extra_losses(batch, d)`` (a name clash raises ``ValueError``).
 
+    ``pose_source="dataset"`` warps with the batch's given poses ``batch.pose_prev/pose_next``
+    instead of the pose network (the pose network then gets no gradient).
+
     Returns:
         ``(total, terms, depth)``: ``total = sum(terms.values())`` (scalar), the named terms, and
         the predicted depth ``(N, 1, H, W)`` (metres) so a strategy can reuse it.
@@ -200,8 +204,16 @@ def unsupervised_loss(
 
     color = image.new_zeros(())
     structure = image.new_zeros(())
-    for source in (batch.prev, batch.next):
-        pose = model.forward_pose(image, source)
+    if pose_source == "dataset":
+        if batch.pose_prev is None or batch.pose_next is None:
+            raise ValueError(
+                f"train.pose='dataset' but dataset {batch.dataset!r} provides no relative poses"
+            )
+        given = (batch.pose_prev, batch.pose_next)
+    elif pose_source != "network":
+        raise ValueError(f"pose_source must be 'network' or 'dataset', got {pose_source!r}")
+    for i, source in enumerate((batch.prev, batch.next)):
+        pose = model.forward_pose(image, source) if pose_source == "network" else given[i]
         reconstruction, _ = warp(source, depth, batch.intrinsics, pose)
         color = color + color_loss(image, reconstruction)
         structure = structure + structure_loss(image, reconstruction)

@@ -237,7 +237,8 @@ def _execute(config, *, db_url, workdir, registry, progress, echo, resume_id) ->
         echo(f"resuming after stage {last} from {ckpt_path}")
 
     def loss_fn(m, batch):
-        return unsupervised_loss(m, batch, config.loss, outlier_removal=config.train.outlier_removal)
+        return unsupervised_loss(m, batch, config.loss, outlier_removal=config.train.outlier_removal,
+                                 pose_source=config.train.pose)
 
     status = "failed"
     keys: list[str] = []

@@ -6,12 +6,15 @@ outside the hull, :func:`uncle_bench.scaffold.scaffold_batch`); an image encoder
 encoder (input: scaffold / max depth, validity map) feed a decoder with skip connections whose
 output ``r`` is a log-scale residual:
 
-    d = clamp(scaffold * exp(r), min_depth, max_depth)
+    d = clamp(scaffold * exp(r * (1 - v)), min_depth, max_depth)
 
+with ``v`` the validity map: the residual is zero at the measured points, so the sparse-depth
+L1 (whose per-point gradient dwarfs the per-pixel photometric one) does not pin it to zero
+everywhere.
 The last layer starts at zero, so the untrained model *is* the linear interpolation and every
 stage is measured against that baseline (spec/synthetic-feasibility.md: learning from scratch at
 96x128 did not converge in 300 CPU steps; a residual on the scaffold did). It trains with the
-official ``posenet`` pose network (axis-angle).
+small pose network without BatchNorm (:class:`SmallPoseNet`, axis-angle).
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
 from uncle_bench.interfaces import DepthModel
-from uncle_bench.pose import PoseNet
+from uncle_bench.geometry import pose_from_axis_angle
 from uncle_bench.scaffold import scaffold_batch
 
 RANGES = {"indoor": (0.1, 8.0), "outdoor": (1.5, 100.0)}
@@ -81,6 +84,10 @@ class ScaffoldUNetNet(nn.Module):
             for i in range(levels, 0, -1)
         )
         self.head = nn.Conv2d(img_w[0], 1, 3, padding=1)
+        for module in self.modules():  # unit-variance activations through the LeakyReLUs
+            if isinstance(module, nn.Conv2d):
+                nn.init.kaiming_normal_(module.weight, a=0.2, nonlinearity="leaky_relu")
+                nn.init.zeros_(module.bias)
         nn.init.zeros_(self.head.weight)
         nn.init.zeros_(self.head.bias)
 
@@ -96,6 +103,32 @@ class ScaffoldUNetNet(nn.Module):
         return self.head(x)
 
 
+class SmallPoseNet(nn.Module):
+    """Pose network for small images: five stride-2 3x3 convs without normalisation, a 1x1 conv to
+    ``[r(3), t(3)]``, spatial mean, x 0.01, axis-angle. The official ``posenet`` (7 stride-2 convs
+    with BatchNorm) reaches 1x1 at the twins' ~50x70 size, where BatchNorm over a batch of 8
+    values per channel erases the per-sample motion; this one keeps a 2x3 latent and no BN."""
+
+    def __init__(self, widths=(16, 32, 64, 128, 128)):
+        super().__init__()
+        layers, cin = [], 6
+        for w in widths:
+            layers += [nn.Conv2d(cin, w, 3, stride=2, padding=1), nn.LeakyReLU(0.2, inplace=True)]
+            cin = w
+        self.encoder = nn.Sequential(*layers)
+        self.head = nn.Conv2d(cin, 6, 1)
+        for module in self.modules():
+            if isinstance(module, nn.Conv2d):
+                nn.init.kaiming_normal_(module.weight, a=0.2, nonlinearity="leaky_relu")
+                nn.init.zeros_(module.bias)
+        nn.init.zeros_(self.head.weight)
+
+    def forward(self, image_t, image_tau):
+        x = self.encoder(torch.cat([image_t, image_tau], dim=1))
+        vec = 0.01 * self.head(x).mean(dim=(2, 3))
+        return pose_from_axis_angle(vec[:, :3], vec[:, 3:])
+
+
 class ScaffoldUNet(DepthModel):
     name = "scaffold-unet"
 
@@ -109,7 +142,7 @@ class ScaffoldUNet(DepthModel):
             )
         self.options = opts
         self.depth_net = ScaffoldUNetNet(opts.width, opts.levels)
-        self.pose_net = PoseNet(rotation="axis", activation="relu")
+        self.pose_net = SmallPoseNet()
 
     def scaffold(self, sparse_depth: torch.Tensor) -> torch.Tensor:
         dense = scaffold_batch(sparse_depth, fill="nearest")
@@ -119,7 +152,7 @@ class ScaffoldUNet(DepthModel):
     def forward_depth(self, image, sparse_depth, validity, intrinsics):
         scaffold = self.scaffold(sparse_depth.clamp(max=self.max_depth))
         depth_input = torch.cat([scaffold / self.max_depth, validity], dim=1)
-        residual = self.depth_net(image, depth_input)
+        residual = self.depth_net(image, depth_input) * (1.0 - validity)
         return (scaffold * torch.exp(residual)).clamp(self.min_depth, self.max_depth)
 
     def forward_pose(self, image_t, image_tau):

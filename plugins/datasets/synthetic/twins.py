@@ -472,6 +472,7 @@ class SyntheticTwin(DatasetAdapter):
         def img(k: int) -> torch.Tensor:
             return torch.from_numpy(frames[k].astype(np.float32) / np.float32(255.0))
 
+        pose_prev, pose_next = self.train_pose(i)
         return TrainSample(
             image=img(b),
             prev=img(a),
@@ -480,6 +481,8 @@ class SyntheticTwin(DatasetAdapter):
             intrinsics=torch.from_numpy(d["intrinsics"].copy()),
             key=f"train/{i:06d}",
             dataset=self.name,
+            pose_prev=pose_prev,
+            pose_next=pose_next,
         )
 
     def eval_sample(self, index: int) -> EvalSample:
