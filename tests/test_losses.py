@@ -238,3 +238,21 @@ def test_unsupervised_loss_rejects_clashing_extra_term():
 
     with pytest.raises(ValueError, match="color"):
         unsupervised_loss(Clash(), _batch(), LossWeights())
+
+
+def test_given_poses_replace_the_pose_network():
+    torch.manual_seed(0)
+    model = TinyModel()
+    batch = _batch()
+    identity = torch.eye(4).expand(2, 4, 4).clone()
+    with pytest.raises(ValueError, match="provides no relative poses"):
+        unsupervised_loss(model, batch, pose_source="dataset")
+    batch.pose_prev, batch.pose_next = identity, identity
+    total, terms, _ = unsupervised_loss(model, batch, pose_source="dataset")
+    # identity pose: the reconstruction is the source frame itself
+    expected = LossWeights().w_color * (color_loss(batch.image, batch.prev) + color_loss(batch.image, batch.next))
+    assert torch.isclose(terms["color"], expected)
+    total.backward()
+    assert all(p.grad is None for p in model.pose_parameters())
+    with pytest.raises(ValueError, match="pose_source"):
+        unsupervised_loss(model, batch, pose_source="odometry")
