@@ -1,8 +1,15 @@
-"""Built-in models: the paper's VOICED, FusionNet and KBNet, and the CPU-sized scaffold-unet."""
+"""Built-in models: the paper's VOICED, FusionNet and KBNet, and the CPU-sized scaffold-unet.
+
+Each factory is called as ``factory(setting, **options)``; ``setting`` (``"indoor"`` or
+``"outdoor"``) picks the configuration (:mod:`.settings`), options are validated per model.
+"""
 
 from uncle_bench.plugins import hookimpl
 
+from .fusionnet import build_fusionnet
+from .kbnet import build_kbnet
 from .scaffold_unet import build_scaffold_unet
+from .voiced import build_voiced
 
 
 @hookimpl
@@ -11,4 +18,19 @@ def uncle_bench_register_models(register):
         "scaffold-unet",
         build_scaffold_unet,
         description="small two-branch U-Net, log residual over a linear scaffold (CPU default)",
+    )
+    register(
+        "voiced",
+        build_voiced,
+        description="VOICED: Delaunay scaffold + two VGG11 encoders, inverse-depth output (10.04M)",
+    )
+    register(
+        "fusionnet",
+        build_fusionnet,
+        description="FusionNet: frozen ScaffNet prior, VGG8 encoders, alpha*prior+beta (6.75M + 2.87M)",
+    )
+    register(
+        "kbnet",
+        build_kbnet,
+        description="KBNet: sparse-to-dense pool, calibrated backprojection layers (6.96M)",
     )

@@ -26,8 +26,8 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from uncle_bench.interfaces import DepthModel
 from uncle_bench.geometry import pose_from_axis_angle
+from uncle_bench.interfaces import DepthModel
 from uncle_bench.scaffold import scaffold_batch
 
 RANGES = {"indoor": (0.1, 8.0), "outdoor": (1.5, 100.0)}

@@ -1,0 +1,267 @@
+"""FusionNet (Wong et al., RA-L 2021) with its frozen ScaffNet prior, as in the UnCLe code (spec 2.4).
+
+``forward_depth(I, z, v, K)``:
+
+1. ``prior = ScaffNet(z)`` on the raw sparse depth (frozen, eval mode; range 0.1-10 m indoor,
+   1.5-80 m outdoor; :mod:`.scaffnet`).
+2. ``z' = remove_outliers(z · v)`` (7 x 7, 1.5 m), clamped to ``d_max``.
+3. Local scale matching: ``r = z'/prior`` at the valid points, ratios > 2 set to 0, 5x5 max-pool,
+   remaining zeros set to 1; ``prior' = r · prior``.
+4. Depth input ``cat([prior', z'])``; two VGG8 encoders (no BN; image [48, 96, 192, 384, 384],
+   depth [16, 32, 64, 128, 128]); multi-scale decoder [256, 128, 128, 64, 32] down to full
+   resolution; 3x3 output conv 32 -> 2 (linear).
+5. ``alpha = 0.25 + 3.75 sigmoid(o_0)`` (in [0.25, 4]), ``beta = clamp(o_1, -1000, 1000)``,
+   ``d = clamp(alpha · prior' + beta, d_min, d_max)``.
+
+Trainable depth network 6,751,088 parameters (+ 2,870,960 frozen ScaffNet). Pose network:
+``posenet`` encoder, axis-angle, ReLU (:class:`uncle_bench.pose.PoseNet`, 1,587,776).
+
+``extra_losses`` adds the prior-depth term (``w_prior_depth`` 0.1): where warping ``I_{t-1}`` with
+the (raw, unscaled) prior gives a photometric error no larger than warping it with the
+prediction, ``|d - prior|`` normalised by the mask size; the term is active only while the
+prediction's colour loss for ``I_{t-1}`` is below ``threshold_prior_depth`` (0.3) (a
+``torch.where``, no host sync). The pose ``g_{t-1,t}`` is the one the loss computed (cache).
+
+ScaffNet weights: ``scaffnet_checkpoint=PATH`` (a :func:`.scaffnet.pretrain_scaffnet` output or an
+official ScaffNet/FusionNet checkpoint). Without one ScaffNet keeps its initialisation, seeded
+with ``scaffnet_seed`` (default 0) independently of the global RNG, and a warning says so. The
+ScaffNet weights are part of the model's state dict, so a saved FusionNet restores its prior.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import torch
+from pydantic import Field
+from torch import nn
+
+from uncle_bench.geometry import warp
+from uncle_bench.interfaces import Batch
+from uncle_bench.losses import color_loss, remove_outliers
+from uncle_bench.pose import PoseNet
+
+from .base import PaperModel
+from .decoders import MultiScaleDecoder
+from .layers import count_parameters, max_pool_same
+from .scaffnet import (
+    SCAFFNET_DECODER_FILTERS,
+    SCAFFNET_ENCODER_FILTERS,
+    SPP_POOL_SIZES,
+    ScaffNet,
+    load_scaffnet_weights,
+)
+from .settings import DEPTH_FILTERS, IMAGE_FILTERS, ModelOptions, parse_options, setting_config
+from .vgg import VGGEncoder
+
+__all__ = [
+    "FusionNetOptions",
+    "local_scale_match",
+    "FusionNetNet",
+    "FusionNetModel",
+    "build_fusionnet",
+    "ScaffNetInitWarning",
+]
+
+DECODER_FILTERS = (256, 128, 128, 64, 32)
+MIN_MULTIPLIER, MAX_MULTIPLIER = 0.25, 4.0
+MIN_RESIDUAL, MAX_RESIDUAL = -1000.0, 1000.0
+SCALE_MATCH_KERNEL = 5
+
+
+class ScaffNetInitWarning(UserWarning):
+    """FusionNet was built without ScaffNet weights: its prior is an untrained network."""
+
+
+class FusionNetOptions(ModelOptions):
+    scaffnet_checkpoint: str | None = Field(default=None, description="ScaffNet weights file")
+    scaffnet_seed: int = Field(default=0, description="seed of ScaffNet's initialisation")
+    scaffnet_min_depth: float | None = Field(default=None, gt=0)
+    scaffnet_max_depth: float | None = Field(default=None, gt=0)
+    w_prior_depth: float = Field(default=0.1, ge=0, description="weight of the prior-depth term")
+    threshold_prior_depth: float = Field(
+        default=0.3, ge=0, description="prior term active while colour loss (t-1) < this"
+    )
+
+
+def local_scale_match(
+    prior: torch.Tensor, sparse_depth: torch.Tensor, kernel_size: int = SCALE_MATCH_KERNEL
+) -> torch.Tensor:
+    """Scale ``prior`` to the sparse points: ratio ``z/prior`` at points (> 2 dropped), dilated by
+    a ``kernel_size`` max-pool, 1 where no ratio reaches; returns ``ratio · prior``."""
+    ratio = torch.where(sparse_depth > 0, sparse_depth / prior, sparse_depth)
+    ratio = torch.where(ratio > 2, torch.zeros_like(ratio), ratio)
+    ratio = max_pool_same(ratio, kernel_size)
+    ratio = torch.where(ratio > 0, ratio, torch.ones_like(ratio))
+    return ratio * prior
+
+
+class FusionNetNet(nn.Module):
+    """The trainable FusionNet: ``(image, prior, filtered sparse) -> depth``."""
+
+    def __init__(self, min_depth: float, max_depth: float):
+        super().__init__()
+        self.min_depth = float(min_depth)
+        self.max_depth = float(max_depth)
+        self.encoder_image = VGGEncoder(8, 3, IMAGE_FILTERS)
+        self.encoder_depth = VGGEncoder(8, 2, DEPTH_FILTERS)
+        fused = [i + d for i, d in zip(IMAGE_FILTERS, DEPTH_FILTERS)]
+        skips = list(fused[:-1][::-1]) + [0]
+        self.decoder = MultiScaleDecoder(fused[-1], skips, DECODER_FILTERS, 2)
+
+    def forward(
+        self, image: torch.Tensor, prior: torch.Tensor, sparse_depth: torch.Tensor
+    ) -> torch.Tensor:
+        sparse_depth = torch.clamp(sparse_depth, max=self.max_depth)
+        prior = local_scale_match(prior, sparse_depth)
+        latent_image, skips_image = self.encoder_image(image)
+        latent_depth, skips_depth = self.encoder_depth(torch.cat([prior, sparse_depth], dim=1))
+        latent = torch.cat([latent_image, latent_depth], dim=1)
+        skips = [torch.cat(pair, dim=1) for pair in zip(skips_image, skips_depth)]
+        output = self.decoder(latent, skips, sparse_depth.shape[-2:])
+        alpha = MIN_MULTIPLIER + (MAX_MULTIPLIER - MIN_MULTIPLIER) * torch.sigmoid(output[:, 0:1])
+        beta = torch.clamp(output[:, 1:2], MIN_RESIDUAL, MAX_RESIDUAL)
+        return torch.clamp(alpha * prior + beta, self.min_depth, self.max_depth)
+
+
+class FusionNetModel(PaperModel):
+    name = "fusionnet"
+    official_parameters = {"depth": 6_751_088, "frozen_scaffnet": 2_870_960, "pose": 1_587_776}
+
+    def __init__(self, setting: str, options: FusionNetOptions | None = None):
+        options = options or FusionNetOptions()
+        config = setting_config(setting)
+        min_depth, max_depth = options.depth_range(config)
+        super().__init__(setting, min_depth, max_depth)
+        self.options = options
+        scaff_lo = options.scaffnet_min_depth or config.scaffnet_min_depth
+        scaff_hi = options.scaffnet_max_depth or config.scaffnet_max_depth
+        if scaff_lo >= scaff_hi:
+            raise ValueError(
+                f"scaffnet_min_depth {scaff_lo} must be < scaffnet_max_depth {scaff_hi}"
+            )
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(options.scaffnet_seed)
+            self.prior_net = ScaffNet(scaff_lo, scaff_hi)
+        self.scaffnet_source = "initialisation"
+        if options.scaffnet_checkpoint is not None:
+            meta = load_scaffnet_weights(self.prior_net, options.scaffnet_checkpoint)
+            self.scaffnet_source = f"{options.scaffnet_checkpoint} ({meta.get('format')})"
+        else:
+            warnings.warn(
+                "fusionnet: no scaffnet_checkpoint given; the ScaffNet prior keeps its seeded "
+                f"initialisation (scaffnet_seed={options.scaffnet_seed}) and is untrained. Train "
+                "one with `uncle-bench pretrain-scaffnet` and pass scaffnet_checkpoint=PATH.",
+                ScaffNetInitWarning,
+                stacklevel=3,
+            )
+        for p in self.prior_net.parameters():
+            p.requires_grad_(False)
+        self.prior_net.eval()
+        self.depth_net = FusionNetNet(min_depth, max_depth)
+        self.pose_net = PoseNet(rotation="axis", activation="relu")
+        self._prior_cache: list[tuple[torch.Tensor, torch.Tensor]] = []
+
+    @property
+    def prediction_range(self) -> tuple[float, float]:
+        return self.min_depth, self.max_depth  # the output is clamped
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        self.prior_net.eval()  # frozen: BatchNorm keeps its running statistics
+        return self
+
+    def restore(self, path: str) -> dict[str, Any]:
+        extra = super().restore(path)
+        self.scaffnet_source = f"restored with the model from {path}"
+        return extra
+
+    def __getstate__(self):
+        state = super().__getstate__()
+        state["_prior_cache"] = []
+        return state
+
+    def prior(self, sparse_depth: torch.Tensor) -> torch.Tensor:
+        """ScaffNet's dense prior ``(N, 1, H, W)`` for raw sparse depth (no gradient)."""
+        for z, prior in reversed(self._prior_cache):
+            if z is sparse_depth:
+                return prior
+        with torch.no_grad():
+            prior = self.prior_net(sparse_depth)
+        if self.training and torch.is_grad_enabled():
+            self._prior_cache.append((sparse_depth, prior))
+            del self._prior_cache[:-2]
+        return prior
+
+    def forward_depth(self, image, sparse_depth, validity, intrinsics):
+        prior = self.prior(sparse_depth)
+        filtered, _ = remove_outliers(sparse_depth * (validity > 0).to(sparse_depth.dtype))
+        return self.depth_net(image, prior, filtered)
+
+    def clear_cache(self) -> None:
+        super().clear_cache()
+        if hasattr(self, "_prior_cache"):
+            self._prior_cache.clear()
+
+    def extra_losses(self, batch: Batch, depth: torch.Tensor) -> dict[str, torch.Tensor]:
+        weight = self.options.w_prior_depth
+        if weight <= 0:
+            self.clear_cache()
+            return {}
+        prior = self.prior(batch.sparse_depth)
+        with torch.no_grad():
+            pose = self.cached_pose(batch.image, batch.prev).detach()
+            image = batch.image
+            warped_pred, _ = warp(batch.prev, depth.detach(), batch.intrinsics, pose)
+            warped_prior, _ = warp(batch.prev, prior, batch.intrinsics, pose)
+            error_pred = (warped_pred - image).abs().sum(dim=1, keepdim=True)
+            error_prior = (warped_prior - image).abs().sum(dim=1, keepdim=True)
+            mask = (error_prior <= error_pred).to(depth.dtype)
+            active = color_loss(image, warped_pred) < self.options.threshold_prior_depth
+        n = depth.shape[0]
+        numerator = (mask * (depth - prior).abs()).reshape(n, -1).sum(1)
+        denominator = mask.reshape(n, -1).sum(1).clamp(min=1.0)
+        term = (numerator / denominator).mean()
+        self.clear_cache()
+        return {"prior_depth": weight * torch.where(active, term, torch.zeros_like(term))}
+
+    def parameter_breakdown(self) -> dict[str, int]:
+        net = self.depth_net
+        out = {
+            "image_encoder": count_parameters(net.encoder_image),
+            "depth_encoder": count_parameters(net.encoder_depth),
+            "decoder": count_parameters(net.decoder),
+            "pose_net": count_parameters(self.pose_net),
+        }
+        out.update({f"scaffnet_{k}": v for k, v in self.prior_net.parameter_breakdown().items()})
+        out["scaffnet"] = count_parameters(self.prior_net)
+        return out
+
+    def config(self) -> dict[str, Any]:
+        return {
+            "encoder": "vggnet08",
+            "image_filters": list(IMAGE_FILTERS),
+            "depth_filters": list(DEPTH_FILTERS),
+            "decoder_filters": list(DECODER_FILTERS),
+            "output": "clamp(alpha * scale_matched_prior + beta), alpha in [0.25, 4]",
+            "scale_match": {"method": "local_scale", "kernel_size": SCALE_MATCH_KERNEL},
+            "outlier_removal": {"kernel_size": 7, "threshold": 1.5, "applied_to": "sparse input"},
+            "scaffnet": {
+                "min_depth": self.prior_net.min_depth,
+                "max_depth": self.prior_net.max_depth,
+                "spatial_pyramid_pool_sizes": list(SPP_POOL_SIZES),
+                "encoder_filters": list(SCAFFNET_ENCODER_FILTERS),
+                "decoder_filters": list(SCAFFNET_DECODER_FILTERS),
+                "weights": self.scaffnet_source,
+                "frozen": True,
+            },
+            "pose": {"encoder": "posenet", "rotation": "axis", "activation": "relu"},
+            "w_prior_depth": self.options.w_prior_depth,
+            "threshold_prior_depth": self.options.threshold_prior_depth,
+        }
+
+
+def build_fusionnet(setting: str, **options: Any) -> FusionNetModel:
+    """Factory ``fusionnet``: ``build_fusionnet(setting, **options)`` (:class:`FusionNetOptions`)."""
+    return FusionNetModel(setting, parse_options("fusionnet", FusionNetOptions, options))
