@@ -125,7 +125,7 @@ def test_unknown_name_suggests_close_matches():
 
 def test_every_hookspec_is_documented_and_implemented_by_a_builtin():
     specs = [n for n, f in inspect.getmembers(hookspecs, inspect.isfunction) if n.startswith("uncle_bench_")]
-    assert len(specs) == 4
+    assert len(specs) == 5
     registry = load_registry(strict=True)
     for name in specs:
         doc = inspect.getdoc(getattr(hookspecs, name)) or ""

@@ -149,7 +149,78 @@ def report(
         _fail(f"unknown --format {fmt!r}; expected csv, json or markdown")
 
 
+@app.command("info")
+def info(
+    kind: str = typer.Argument(..., help="model"),
+    name: str = typer.Argument(..., help="registered model name"),
+    setting: str = typer.Option("indoor", "--setting", help="indoor | outdoor"),
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Parameter counts (trainable depth network, frozen parts, pose network) and configuration."""
+    if kind != "model":
+        _fail(f"info supports 'model', got {kind!r}")
+    if setting not in ("indoor", "outdoor"):
+        _fail(f"--setting must be indoor or outdoor, got {setting!r}")
+    try:
+        model = get_registry().model(name)(setting)
+    except (PluginError, ValueError) as exc:
+        _fail(str(exc))
+    data = model.describe()
+    if as_json:
+        typer.echo(json.dumps(data, indent=2, sort_keys=True, default=str))
+        return
+    for key, value in data.items():
+        typer.echo(f"{key}: {value}")
+
+
+@app.command("predict")
+def predict(
+    model: str = typer.Option(..., "--model", help="registered model name"),
+    checkpoint: Path = typer.Option(..., "--checkpoint", help="uncle-bench checkpoint (stage-K.pt or saved/imported model)"),
+    image: Path = typer.Option(..., "--image", help="RGB image (or an official [t-1|t|t+1] triplet)"),
+    sparse_depth: Path = typer.Option(..., "--sparse-depth", help="uint16 PNG, metres x 256"),
+    intrinsics: Path = typer.Option(..., "--intrinsics", help=".npy or 3x3 text file"),
+    out: Path = typer.Option(Path("depth.npy"), "--out", help=".npy float32 metres or .png uint16 x 256"),
+    setting: Optional[str] = typer.Option(None, "--setting", help="default: the checkpoint's"),
+    device: str = typer.Option("cpu", "--device"),
+) -> None:
+    """Run a trained model on one user's files and write the dense depth."""
+    import torch
+
+    from uncle_bench.predict import predict_files
+
+    if not checkpoint.is_file():
+        _fail(f"checkpoint {checkpoint} does not exist")
+    payload = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    setting = setting or (payload.get("setting") if isinstance(payload, dict) else None) or "indoor"
+    try:
+        net = get_registry().model(model)(setting)
+        net.restore(str(checkpoint))
+        net.to(device)
+        depth = predict_files(net, image, sparse_depth, intrinsics, out)
+    except (PluginError, ValueError, FileNotFoundError, OSError) as exc:
+        _fail(str(exc))
+    typer.echo(f"wrote {out}: {depth.shape[0]}x{depth.shape[1]} depth, {depth.min():.3f}-{depth.max():.3f} m")
+
+
+CORE_COMMANDS = {"ls", "plugins", "run", "report", "info", "predict"}
+
+
+def add_plugin_commands(target: typer.Typer = app) -> None:
+    """Add the sub-commands plugins registered (hook ``uncle_bench_register_commands``)."""
+    registry = get_registry()
+    existing = {c.name for c in target.registered_commands}
+    for name in registry.names("commands"):
+        if name in CORE_COMMANDS:
+            entry = registry.entry("commands", name)
+            raise PluginError(f"{entry.source} registers command {name!r}, a core command")
+        if name not in existing:
+            entry = registry.entry("commands", name)
+            target.command(name, help=entry.description or None)(entry.obj)
+
+
 def main() -> None:  # console-script entry point
+    add_plugin_commands(app)
     app()
 
 

@@ -81,3 +81,19 @@ def uncle_bench_register_sequences(register):
         ``datasets`` the registered dataset names in training order (at least two).
     :return: ignored.
     """
+
+
+# --------------------------------------------------------------------------------------------
+# Command line
+# --------------------------------------------------------------------------------------------
+
+
+@hookspec
+def uncle_bench_register_commands(register):
+    """Register extra ``uncle-bench`` sub-commands (e.g. a model's checkpoint importer).
+
+    :param register: ``register(name: str, function, description: str = "")``. ``function`` is a
+        plain function whose parameters are typer arguments/options; it becomes
+        ``uncle-bench <name>``. A name that clashes with a core command is an error.
+    :return: ignored.
+    """

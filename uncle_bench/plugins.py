@@ -25,7 +25,7 @@ HARNESS_DISTRIBUTION = "uncle-bench"
 
 hookimpl = pluggy.HookimplMarker(PROJECT)
 
-KINDS = ("models", "strategies", "datasets", "sequences")
+KINDS = ("models", "strategies", "datasets", "sequences", "commands")
 
 
 class PluginError(Exception):
@@ -94,7 +94,7 @@ class Registry:
         table = self.entries[kind]
         if name in table:
             return table[name]
-        singular = kind[:-1] if kind != "strategies" else "strategy"
+        singular = kind[:-1] if kind != "strategies" else "strategy"  # noqa: E501
         close = difflib.get_close_matches(name, list(table), n=3, cutoff=0.5)
         hint = f" Did you mean {', '.join(repr(c) for c in close)}?" if close else ""
         known = ", ".join(sorted(table)) or "(none registered)"
@@ -147,8 +147,8 @@ def _source_of(ep: importlib_metadata.EntryPoint) -> PluginSource:
 def _validate(kind: str, name: str, obj: Any, source: PluginSource) -> None:
     from uncle_bench.interfaces import CLStrategy, DatasetAdapter
 
-    if kind == "models" and not callable(obj):
-        raise PluginError(f"{source}: model {name!r} must be registered with a callable factory")
+    if kind in ("models", "commands") and not callable(obj):
+        raise PluginError(f"{source}: {kind[:-1]} {name!r} must be registered with a callable")
     if kind == "strategies" and not (isinstance(obj, type) and issubclass(obj, CLStrategy)):
         raise PluginError(f"{source}: strategy {name!r} must be a CLStrategy subclass, got {obj!r}")
     if kind == "datasets" and not (isinstance(obj, type) and issubclass(obj, DatasetAdapter)):

@@ -6,6 +6,7 @@ Each factory is called as ``factory(setting, **options)``; ``setting`` (``"indoo
 
 from uncle_bench.plugins import hookimpl
 
+from .commands import COMMANDS
 from .fusionnet import build_fusionnet
 from .kbnet import build_kbnet
 from .scaffold_unet import build_scaffold_unet
@@ -34,3 +35,9 @@ def uncle_bench_register_models(register):
         build_kbnet,
         description="KBNet: sparse-to-dense pool, calibrated backprojection layers (6.96M)",
     )
+
+
+@hookimpl
+def uncle_bench_register_commands(register):
+    for name, function, description in COMMANDS:
+        register(name, function, description)

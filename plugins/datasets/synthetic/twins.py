@@ -520,6 +520,11 @@ class SyntheticTwin(DatasetAdapter):
         g = [np.linalg.inv(P[k]) @ P[b] for k in (a, c)]
         return tuple(torch.from_numpy(m.astype(np.float32)) for m in g)  # type: ignore[return-value]
 
+    def train_ground_truth(self, index: int) -> torch.Tensor:
+        """Ground truth of frame t of triplet ``index`` for supervised use (ScaffNet pre-training):
+        the dense rendered depth, so the evaluation frames stay unseen."""
+        return self.train_depth(index)
+
     def train_depth(self, index: int) -> torch.Tensor:
         """Dense rendered depth ``(1, H, W)`` of frame t of triplet ``index`` (0 = sky or beyond
         the twin's maximum depth)."""
