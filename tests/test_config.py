@@ -94,3 +94,9 @@ def test_dataset_options_merge_common_then_own():
     cfg = build_config(preset="smoke", overrides=base(data={"datasets": {"synthetic-void": {"options": {"num_train": 7}}}}))
     assert cfg.data.for_dataset("synthetic-void").options["num_train"] == 7
     assert cfg.data.for_dataset("synthetic-nyu_v2").options["num_train"] == PRESETS["smoke"]["data"]["common_options"]["num_train"]
+
+
+def test_name_shorthands_merge_with_set_items():
+    cfg = build_config(preset="smoke", overrides=base(strategy="ewc"), set_items=["strategy.params.lambda_ewc=3", "model.options.width=8"])
+    assert cfg.strategy.name == "ewc" and cfg.strategy.params == {"lambda_ewc": 3}
+    assert cfg.model.name == "scaffold-unet" and cfg.model.options == {"width": 8}

@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 import torch
 from scipy.interpolate import LinearNDInterpolator
-from uncle_bench_plugins.models import build_fusionnet, build_kbnet, build_voiced
-from uncle_bench_plugins.models.fusionnet import ScaffNetInitWarning, local_scale_match
-from uncle_bench_plugins.models.scaffnet import ScaffNet, load_scaffnet_weights, pretrain_scaffnet
-from uncle_bench_plugins.models.settings import OptionsError
 
 from uncle_bench.interfaces import Batch, DatasetAdapter, EvalProtocol, EvalSample, TrainSample
 from uncle_bench.losses import unsupervised_loss
 from uncle_bench.plugins import load_registry
 from uncle_bench.scaffold import linear_interpolate
+from uncle_bench_plugins.models import build_fusionnet, build_kbnet, build_voiced
+from uncle_bench_plugins.models.fusionnet import ScaffNetInitWarning, local_scale_match
+from uncle_bench_plugins.models.scaffnet import ScaffNet, load_scaffnet_weights, pretrain_scaffnet
+from uncle_bench_plugins.models.settings import OptionsError
 
 BUILDERS = {"voiced": build_voiced, "fusionnet": build_fusionnet, "kbnet": build_kbnet}
 

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 import torch
+
 from uncle_bench_plugins.models import build_fusionnet, build_kbnet, build_voiced
 from uncle_bench_plugins.models.fusionnet import ScaffNetInitWarning
 from uncle_bench_plugins.models.official_import import (

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import inspect
 import re
+import tomllib
 
 import pytest
-import tomllib
 
 from uncle_bench import hookspecs
 from uncle_bench.plugins import (

@@ -13,6 +13,11 @@ import warnings
 import numpy as np
 import pytest
 import torch
+
+from uncle_bench.evaluation import bottom_center_crop
+from uncle_bench.geometry import warp
+from uncle_bench.interfaces import EvalProtocol, EvalSample, TrainSample
+from uncle_bench.plugins import load_registry
 from uncle_bench_plugins.datasets.synthetic import (
     CACHE_STATS,
     GENERATOR_VERSION,
@@ -23,11 +28,6 @@ from uncle_bench_plugins.datasets.synthetic import (
     SyntheticVOID,
     SyntheticWaymo,
 )
-
-from uncle_bench.evaluation import bottom_center_crop
-from uncle_bench.geometry import warp
-from uncle_bench.interfaces import EvalProtocol, EvalSample, TrainSample
-from uncle_bench.plugins import load_registry
 
 NAMES = [cls.name for cls in SYNTHETIC_TWINS]
 BY_NAME = {cls.name: cls for cls in SYNTHETIC_TWINS}

@@ -189,8 +189,18 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+def _normalize(layer: Mapping[str, Any]) -> dict[str, Any]:
+    """``model: NAME`` / ``strategy: NAME`` shorthands -> ``{"name": NAME}``."""
+    out = dict(layer)
+    for key in ("model", "strategy"):
+        if isinstance(out.get(key), str):
+            out[key] = {"name": out[key]}
+    return out
+
+
 def deep_merge(base: dict[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
     out = copy.deepcopy(base)
+    update = _normalize(update) if isinstance(update, Mapping) else update
     for key, value in update.items():
         if isinstance(value, Mapping) and isinstance(out.get(key), dict):
             out[key] = deep_merge(out[key], value)
@@ -276,10 +286,7 @@ def build_config(
         sources.append("command line")
     for item in set_items or []:
         data = deep_merge(data, parse_override(item))
-    if isinstance(data.get("model"), str):
-        data["model"] = {"name": data["model"]}
-    if isinstance(data.get("strategy"), str):
-        data["strategy"] = {"name": data["strategy"]}
+    data = _normalize(data)
     try:
         return RunConfig.model_validate(data)
     except ValidationError as exc:

@@ -353,6 +353,7 @@ class StageContext:
     config: Any = None
     progress: Any = None
     step: int = 0  # optimizer steps done in this stage
+    num_stages: int = 0  # stages in the sequence (a strategy may skip work after the last)
 
 
 class CLStrategy(abc.ABC):

@@ -269,6 +269,7 @@ def _execute(config, *, db_url, workdir, registry, progress, echo, resume_id) ->
                 make_batch=lambda a, idx: make_batch(a, idx).to(device),
                 config=config,
                 progress=progress,
+                num_stages=len(adapters),
             )
             stream = BatchStream(
                 adapter,

@@ -67,6 +67,7 @@ def train_stage(
         bar = progress(None, desc=desc, total=n_steps, initial=start_step)
     running: dict[str, torch.Tensor] = {}
     since = 0
+    ctx.step = start_step
     for step in range(start_step, n_steps):
         position = step if train.unit == "steps" else step // stream.steps_per_epoch
         set_lr(optimizer, train.lr_at(position))
