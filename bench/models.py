@@ -35,13 +35,13 @@ import torch
 from scipy.interpolate import LinearNDInterpolator
 from scipy.spatial import Delaunay
 from torch.utils.flop_counter import FlopCounterMode
-from uncle_bench_plugins.models import build_fusionnet, build_kbnet, build_voiced
-from uncle_bench_plugins.models.fusionnet import ScaffNetInitWarning
-from uncle_bench_plugins.models.voiced import Scaffolder
 
 from uncle_bench.interfaces import Batch
 from uncle_bench.losses import LossWeights, unsupervised_loss
 from uncle_bench.scaffold import linear_interpolate
+from uncle_bench_plugins.models import build_fusionnet, build_kbnet, build_voiced
+from uncle_bench_plugins.models.fusionnet import ScaffNetInitWarning
+from uncle_bench_plugins.models.voiced import Scaffolder
 
 BUILDERS = {"voiced": build_voiced, "fusionnet": build_fusionnet, "kbnet": build_kbnet}
 ROWS = {
