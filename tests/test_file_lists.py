@@ -85,11 +85,11 @@ def test_missing_lists_and_files_are_named(tmp_path):
         KITTI(str(tmp_path), {"max_trian": 3})
     write_dataset(tmp_path, "", "", short_names("void"))
     (tmp_path / "data/sparse1.png").unlink()
-    with pytest.raises(FileNotFoundError, match="sparse1.png"):
+    with pytest.raises(ValueError, match="sparse depth file not found: .*sparse1.png"):
         VOID(str(tmp_path)).train_sample(1)
     bad = tmp_path / "rgb.png"
     cv2.imwrite(str(bad), np.zeros((2, 2, 3), np.uint8))
-    with pytest.raises(ValueError, match="uint16"):
+    with pytest.raises(ValueError, match="single-channel 16-bit PNG"):
         read_depth(bad)
 
 

@@ -22,10 +22,11 @@ from functools import lru_cache
 from pathlib import Path
 from typing import ClassVar
 
-import cv2
 import numpy as np
 import torch
 
+from uncle_bench.depth_io import read_image, read_intrinsics
+from uncle_bench.depth_io import read_sparse_depth as read_depth
 from uncle_bench.interfaces import DatasetAdapter, EvalProtocol, EvalSample, TrainSample
 
 ROLES = {
@@ -40,39 +41,9 @@ ROLES = {
 OPTIONS = set(ROLES) | {"max_train", "max_eval"}
 
 
-def read_image(path: Path) -> np.ndarray:
-    """RGB uint8 ``(H, W, 3)``."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise FileNotFoundError(f"cannot read image {path}")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def read_depth(path: Path) -> np.ndarray:
-    """Depth in metres from a 16-bit PNG storing metres x 256 (0 = invalid)."""
-    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if raw is None:
-        raise FileNotFoundError(f"cannot read depth PNG {path}")
-    if raw.ndim != 2 or raw.dtype != np.uint16:
-        raise ValueError(f"{path}: expected a single-channel uint16 PNG (metres x 256), got {raw.dtype} {raw.shape}")
-    return raw.astype(np.float32) / 256.0
-
-
-def read_intrinsics(path: Path) -> np.ndarray:
-    if path.suffix == ".npy":
-        K = np.load(path)
-    else:
-        K = np.loadtxt(path)
-    K = np.asarray(K, dtype=np.float32)
-    if K.shape == (4, 4):
-        K = K[:3, :3]
-    if K.shape != (3, 3):
-        raise ValueError(f"{path}: intrinsics must be 3x3 (or 4x4), got shape {K.shape}")
-    return K
-
-
 def _image_tensor(rgb: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))).float().div_(255.0)
+    """``(H, W, 3)`` float RGB in [0, 1] -> ``(3, H, W)`` tensor."""
+    return torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))).float()
 
 
 class FileListAdapter(DatasetAdapter):
@@ -180,7 +151,7 @@ class FileListAdapter(DatasetAdapter):
 
 @lru_cache(maxsize=4096)
 def _cached_intrinsics(path: str) -> np.ndarray:
-    return read_intrinsics(Path(path))
+    return read_intrinsics(path)
 
 
 class NYUv2(FileListAdapter):
