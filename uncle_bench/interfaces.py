@@ -235,6 +235,9 @@ class DepthModel(nn.Module, abc.ABC):
     """
 
     name: ClassVar[str]
+    #: False when forward_depth leaves torch (e.g. a scipy scaffold), so torch.func transforms
+    #: such as vmap cannot trace it; strategies then use per-sample loops.
+    supports_vmap: ClassVar[bool] = True
 
     def __init__(self, setting: Setting, min_depth: float, max_depth: float):
         super().__init__()

@@ -131,6 +131,7 @@ class SmallPoseNet(nn.Module):
 
 class ScaffoldUNet(DepthModel):
     name = "scaffold-unet"
+    supports_vmap = False  # the scaffold is computed with scipy
 
     def __init__(self, setting: Literal["indoor", "outdoor"], **options):
         opts = ScaffoldUNetOptions(**options)

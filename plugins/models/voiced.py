@@ -206,6 +206,7 @@ class VOICEDNet(nn.Module):
 
 class VOICEDModel(PaperModel):
     name = "voiced"
+    supports_vmap = False  # the scaffold is computed with scipy
     official_parameters = {"depth": 10_041_200, "pose": 1_587_776}
 
     def __init__(self, setting: str, options: VoicedOptions | None = None):

@@ -263,6 +263,8 @@ def compute_fisher(
     acc = [torch.zeros_like(p, memory_format=torch.contiguous_format) for p in plist]
     wrapper = _LossOfSample(model, ctx.loss_fn)
     used = "batch" if mode == "per_batch" else backend
+    if used == "auto" and not getattr(model, "supports_vmap", True):
+        used = "loop"  # the model says vmap cannot trace it: do not try
     was_training = model.training
     model.eval()
     try:
