@@ -234,3 +234,25 @@ def test_warp_low_precision_inputs_use_float32_coordinates():
     # bfloat16 pixel coordinates near x = 63 would be off by up to a quarter pixel; float32 ones
     # are exact, so only the bfloat16 rounding of the image values remains.
     assert torch.allclose(warped.float(), image.bfloat16().float(), atol=1e-4)
+
+
+def test_warp_survives_points_at_the_camera_and_nan_depth():
+    """A point at z = 0 (inf pixel) or a NaN depth used to reach grid_sample, whose CPU backward
+    segfaulted on it; the grid is now finite and the warp reads the border."""
+    image = torch.rand(1, 3, H, W, requires_grad=True)
+    depth = torch.full((1, 1, H, W), 2.0)
+    depth[0, 0, 0, :4] = float("nan")
+    depth = depth.requires_grad_(True)
+    to_camera = torch.eye(4)[None].clone()
+    to_camera[0, 2, 3] = -2.0  # every point at 2 m lands on camera tau's centre: z = 0
+    for pose in (torch.eye(4)[None], to_camera):
+        warped, _ = warp(image, depth, intrinsics().float(), pose)
+        assert torch.isfinite(warped).all()
+        warped.sum().backward()
+        assert torch.isfinite(image.grad).all()
+        image.grad = None
+    # the finite part is unchanged: the same as a warp without the NaN pixels
+    clean = torch.full((1, 1, H, W), 2.0)
+    w1, _ = warp(image.detach(), depth.detach(), intrinsics().float(), torch.eye(4)[None])
+    w2, _ = warp(image.detach(), clean, intrinsics().float(), torch.eye(4)[None])
+    assert torch.equal(w1[..., 1:, :], w2[..., 1:, :])

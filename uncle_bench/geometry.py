@@ -226,7 +226,9 @@ def warp(
         point lies within ``[0, W-1] x [0, H-1]`` and in front of camera tau (z > 0), else 0.
         Coordinates are computed in at least float32 whatever the input dtypes. ``inside`` is
         for diagnostics only: the unsupervised loss (like the official one) does **not** mask
-        by it by default; points outside are sampled from the border.
+        by it by default; points outside are sampled from the border. Non-finite coordinates
+        (a point at z = 0, a NaN depth) are sampled from the border or the centre instead of
+        crashing ``grid_sample``.
     """
     n, _, h, w = depth_t.shape
     points = backproject(depth_t, intrinsics)  # at least float32
@@ -236,6 +238,10 @@ def warp(
     x_norm = 2.0 * (x / max(w - 1, 1) - 0.5)
     y_norm = 2.0 * (y / max(h - 1, 1) - 0.5)
     grid = torch.stack([x_norm, y_norm], dim=-1).reshape(n, h, w, 2)
+    # Border padding already reads the border (with zero gradient) beyond [-1, 1], so clamping to
+    # [-2, 2] changes neither value nor gradient; it keeps points near or behind the camera (z ~ 0
+    # gives inf) and NaN depths from reaching grid_sample, whose CPU backward segfaults on them.
+    grid = torch.nan_to_num(grid, nan=0.0, posinf=2.0, neginf=-2.0).clamp(-2.0, 2.0)
     # Sample in the (at least float32) geometry precision; return the image's dtype.
     warped = F.grid_sample(
         image_tau.to(grid.dtype), grid, mode="bilinear", padding_mode="border",
