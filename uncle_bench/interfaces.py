@@ -260,6 +260,13 @@ class DepthModel(nn.Module, abc.ABC):
     def forward_pose(self, image_t: torch.Tensor, image_tau: torch.Tensor) -> torch.Tensor:
         """Relative pose ``g_{tau t}`` ``(N, 4, 4)`` mapping camera-t points into camera tau."""
 
+    @property
+    def prediction_range(self) -> tuple[float, float]:
+        """``(lowest, highest)`` depth (metres) the output can take; default ``(min_depth,
+        max_depth)``. Training reports the share of predicted pixels at these bounds
+        (``saturated`` in the loss history): a saturated output usually has no gradient."""
+        return self.min_depth, self.max_depth
+
     def forward(self, image, sparse_depth, validity, intrinsics):  # noqa: D401 - nn.Module API
         return self.forward_depth(image, sparse_depth, validity, intrinsics)
 

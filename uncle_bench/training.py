@@ -5,11 +5,18 @@ unsupervised loss (photometric + sparse depth + smoothness, :func:`uncle_bench.l
 summed over batches -> ``+ strategy.loss_terms`` -> backward -> Adam step -> ``strategy.after_step``.
 
 The step reads no tensor value on the host: losses are accumulated on the device and copied out
-only every ``train.log_every`` steps, for the progress bar.
+only every ``train.log_every`` steps, for the progress bar. Next to the loss terms the history
+holds ``saturated``: the share of the new batch's predicted pixels at the model's
+``prediction_range`` bounds (within 0.1 %). An output stuck at a bound usually has no gradient
+(a collapse); when more than :data:`SATURATION_WARNING` of the pixels are saturated at a log
+step, a :class:`CollapseWarning` names the stage and the step (once per stage). A loss that is
+not finite at a log step raises ``FloatingPointError`` naming the stage and the steps.
 """
 
 from __future__ import annotations
 
+import math
+import warnings
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -18,6 +25,23 @@ import torch
 from uncle_bench.config import TrainConfig
 from uncle_bench.data import BatchStream
 from uncle_bench.interfaces import CLStrategy, DepthModel, StageContext
+
+#: share of saturated output pixels above which training warns of a collapse
+SATURATION_WARNING = 0.5
+_BOUND_TOLERANCE = 1e-3
+
+
+class CollapseWarning(RuntimeWarning):
+    """Most predicted pixels sit at the model's output bounds (see the module docstring)."""
+
+
+def saturated_share(model: DepthModel, depth: torch.Tensor) -> torch.Tensor:
+    """Share (0-d tensor, on the device) of ``depth`` pixels within 0.1 % of the bounds of
+    ``model.prediction_range``."""
+    lo, hi = model.prediction_range
+    depth = depth.detach()
+    at_bound = (depth <= lo * (1 + _BOUND_TOLERANCE)) | (depth >= hi * (1 - _BOUND_TOLERANCE))
+    return at_bound.float().mean()
 
 
 def make_optimizer(model: DepthModel, train: TrainConfig) -> torch.optim.Optimizer:
@@ -67,6 +91,7 @@ def train_stage(
         bar = progress(None, desc=desc, total=n_steps, initial=start_step)
     running: dict[str, torch.Tensor] = {}
     since = 0
+    warned = False
     ctx.step = start_step
     for step in range(start_step, n_steps):
         position = step if train.unit == "steps" else step // stream.steps_per_epoch
@@ -81,6 +106,7 @@ def train_stage(
             total = loss if total is None else total + loss
             for name, value in terms.items():
                 running[name] = running.get(name, 0) + value.detach()
+        running["saturated"] = running.get("saturated", 0) + saturated_share(model, depths[0])
         extra = strategy.loss_terms(batches, depths, ctx)
         for name, value in extra.items():
             total = total + value
@@ -96,7 +122,25 @@ def train_stage(
             bar.update(1)
         if since == train.log_every or step + 1 == n_steps:
             values = {k: float(v) / since for k, v in running.items()}  # the one host sync
+            if not math.isfinite(values["total"]):
+                bad = sorted(k for k, v in values.items() if not math.isfinite(v))
+                raise FloatingPointError(
+                    f"stage {ctx.stage} ({ctx.dataset.name}), steps {step + 2 - since}-{step + 1}: "
+                    f"the loss is not finite (terms {', '.join(bad)}); model {model.name!r} "
+                    "diverged. The finished stages are kept; try a lower learning rate."
+                )
             log.loss_history.append((step + 1, values))
+            if values["saturated"] > SATURATION_WARNING and not warned:
+                warned = True
+                warnings.warn(
+                    f"stage {ctx.stage} ({ctx.dataset.name}), steps up to {step + 1}: "
+                    f"{100 * values['saturated']:.1f} % of the predicted pixels are at the output "
+                    f"bounds {model.prediction_range} of model {model.name!r}; the model has "
+                    "probably collapsed (no gradient through a saturated output). Try a lower "
+                    "learning rate.",
+                    CollapseWarning,
+                    stacklevel=2,
+                )
             if bar is not None:
                 bar.set_postfix(loss=f"{values['total']:.4f}")
             running, since = {}, 0

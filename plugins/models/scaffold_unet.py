@@ -11,10 +11,18 @@ output ``r`` is a log-scale residual:
 with ``v`` the validity map: the residual is zero at the measured points, so the sparse-depth
 L1 (whose per-point gradient dwarfs the per-pixel photometric one) does not pin it to zero
 everywhere.
+
 The last layer starts at zero, so the untrained model *is* the linear interpolation and every
 stage is measured against that baseline (spec/synthetic-feasibility.md: learning from scratch at
 96x128 did not converge in 300 CPU steps; a residual on the scaffold did). It trains with the
 small pose network without BatchNorm (:class:`SmallPoseNet`, axis-angle).
+
+The output clamp passes its gradient straight through (``clamp_gradient="straight_through"``,
+the default): the value is the clamped one and ``d depth / d r = depth`` everywhere, as without
+the clamp. Under ``torch.clamp``'s own gradient (``"zero"``, kept for comparison) a pixel pushed
+past a bound gets no gradient at all, so one bad step that drives the output to ``min_depth`` is
+permanent: a CMP run on the quick preset with 2 threads went to 99.4 % of its pixels at 0.1 m in
+stage 2, with a depth-net gradient norm of exactly 0, and stayed there (MAE 376 -> 2990 mm).
 """
 
 from __future__ import annotations
@@ -39,6 +47,11 @@ class ScaffoldUNetOptions(BaseModel):
     levels: int = Field(default=3, ge=1, le=5)
     min_depth: float | None = Field(default=None, gt=0)
     max_depth: float | None = Field(default=None, gt=0)
+    clamp_gradient: Literal["straight_through", "zero"] = Field(
+        default="straight_through",
+        description="gradient of the output clamp: identity (recoverable) or torch.clamp's (zero "
+        "outside the range, so a collapsed output stays collapsed)",
+    )
 
 
 def _block(cin: int, cout: int, stride: int) -> nn.Sequential:
@@ -154,7 +167,12 @@ class ScaffoldUNet(DepthModel):
         scaffold = self.scaffold(sparse_depth.clamp(max=self.max_depth))
         depth_input = torch.cat([scaffold / self.max_depth, validity], dim=1)
         residual = self.depth_net(image, depth_input) * (1.0 - validity)
-        return (scaffold * torch.exp(residual)).clamp(self.min_depth, self.max_depth)
+        depth = (scaffold * torch.exp(residual)).clamp(self.min_depth, self.max_depth)
+        if self.options.clamp_gradient == "zero":
+            return depth
+        # the same value; d(depth)/d(residual) = depth everywhere, also where the clamp is active
+        held = depth.detach()
+        return held + (residual - residual.detach()) * held
 
     def forward_pose(self, image_t, image_tau):
         return self.pose_net(image_t, image_tau)
