@@ -88,8 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"preset {args.preset}, model {args.model}, sequence {args.sequence}, seeds {args.seeds}")
     print(f"results in {db}")
     summaries: dict[str, list[dict[str, dict[str, float]]]] = {}
-    for strategy in args.strategies:
-        for seed in args.seeds:
+    for seed in args.seeds:  # seed-major: an interrupted bench still has whole seeds
+        for strategy in args.strategies:
             config = build_config(
                 preset=args.preset,
                 overrides={
