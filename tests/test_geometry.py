@@ -15,6 +15,7 @@ from uncle_bench.geometry import (
     pixel_grid,
     pose_from_axis_angle,
     pose_from_euler,
+    pose_from_vector,
     project,
     warp,
 )
@@ -256,3 +257,12 @@ def test_warp_survives_points_at_the_camera_and_nan_depth():
     w1, _ = warp(image.detach(), depth.detach(), intrinsics().float(), torch.eye(4)[None])
     w2, _ = warp(image.detach(), clean, intrinsics().float(), torch.eye(4)[None])
     assert torch.equal(w1[..., 1:, :], w2[..., 1:, :])
+
+
+def test_pose_from_vector_reads_rotation_then_translation():
+    vector = torch.tensor([[0.1, -0.2, 0.3, 0.5, -0.4, 0.2]])
+    assert torch.equal(pose_from_vector(vector, "axis"), pose_from_axis_angle(vector[:, :3], vector[:, 3:]))
+    assert torch.equal(pose_from_vector(vector, "euler"), pose_from_euler(vector[:, :3], vector[:, 3:]))
+    assert not torch.equal(pose_from_vector(vector, "axis"), pose_from_vector(vector, "euler"))
+    with pytest.raises(ValueError, match="rotation must be 'axis' or 'euler', got 'quat'"):
+        pose_from_vector(vector, "quat")

@@ -195,6 +195,17 @@ def pose_from_euler(angles: torch.Tensor, translation: torch.Tensor) -> torch.Te
     return _rigid(euler_to_matrix(angles), translation)
 
 
+def pose_from_vector(vector: torch.Tensor, rotation: str = "axis") -> torch.Tensor:
+    """A pose network's 6-vector ``[r(3), t(3)]`` ``(N, 6)`` -> ``(N, 4, 4)``: ``r`` read as
+    axis-angle (``rotation='axis'``, :func:`pose_from_axis_angle`) or Euler angles
+    (``'euler'``, :func:`pose_from_euler`)."""
+    if rotation == "axis":
+        return pose_from_axis_angle(vector[:, :3], vector[:, 3:])
+    if rotation == "euler":
+        return pose_from_euler(vector[:, :3], vector[:, 3:])
+    raise ValueError(f"rotation must be 'axis' or 'euler', got {rotation!r}")
+
+
 def invert_pose(pose: torch.Tensor) -> torch.Tensor:
     """Inverse of a rigid transform ``(N, 4, 4)``: ``[[R^T, -R^T t], [0, 1]]``."""
     rotation_t = pose[:, :3, :3].transpose(1, 2)

@@ -20,7 +20,7 @@ from typing import Literal
 import torch
 from torch import nn
 
-from uncle_bench.geometry import pose_from_axis_angle, pose_from_euler
+from uncle_bench.geometry import pose_from_vector
 
 __all__ = ["PoseNet", "POSENET_KERNELS", "POSENET_FILTERS"]
 
@@ -75,8 +75,4 @@ class PoseNet(nn.Module):
             image_t: ``(N, 3, H, W)`` in [0, 1].
             image_tau: ``(N, 3, H, W)`` in [0, 1].
         """
-        vector = self.forward_vector(image_t, image_tau)
-        rotation, translation = vector[:, :3], vector[:, 3:]
-        if self.rotation == "axis":
-            return pose_from_axis_angle(rotation, translation)
-        return pose_from_euler(rotation, translation)
+        return pose_from_vector(self.forward_vector(image_t, image_tau), self.rotation)

@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from uncle_bench.geometry import pose_from_axis_angle, pose_from_euler
+from uncle_bench.geometry import pose_from_vector
 
 from .layers import ConvBlock, make_activation
 
@@ -85,8 +85,4 @@ class ResNetPoseNet(nn.Module):
         return 0.01 * self.head(x).mean(dim=(2, 3))
 
     def forward(self, image_t: torch.Tensor, image_tau: torch.Tensor) -> torch.Tensor:
-        vector = self.forward_vector(image_t, image_tau)
-        rotation, translation = vector[:, :3], vector[:, 3:]
-        if self.rotation == "axis":
-            return pose_from_axis_angle(rotation, translation)
-        return pose_from_euler(rotation, translation)
+        return pose_from_vector(self.forward_vector(image_t, image_tau), self.rotation)

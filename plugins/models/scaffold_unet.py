@@ -34,7 +34,7 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from uncle_bench.geometry import pose_from_axis_angle
+from uncle_bench.geometry import pose_from_vector
 from uncle_bench.interfaces import DepthModel
 from uncle_bench.scaffold import scaffold_batch
 
@@ -139,7 +139,7 @@ class SmallPoseNet(nn.Module):
     def forward(self, image_t, image_tau):
         x = self.encoder(torch.cat([image_t, image_tau], dim=1))
         vec = 0.01 * self.head(x).mean(dim=(2, 3))
-        return pose_from_axis_angle(vec[:, :3], vec[:, 3:])
+        return pose_from_vector(vec, "axis")
 
 
 class ScaffoldUNet(DepthModel):
