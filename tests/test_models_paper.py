@@ -9,6 +9,7 @@ import pytest
 import torch
 from scipy.interpolate import LinearNDInterpolator
 
+from helpers import assert_same_outputs
 from uncle_bench.interfaces import Batch, DatasetAdapter, EvalProtocol, EvalSample, TrainSample
 from uncle_bench.losses import unsupervised_loss
 from uncle_bench.plugins import load_registry
@@ -329,14 +330,7 @@ def test_save_restore_round_trip(name, tmp_path):
     assert other.restore(str(path)) == {"stage": 1}
     other.eval()
     image, sparse, validity, k = make_inputs(2, 48, 64, far=60.0)
-    with torch.no_grad():
-        assert torch.equal(
-            model.forward_depth(image, sparse, validity, k),
-            other.forward_depth(image, sparse, validity, k),
-        )
-        assert torch.equal(
-            model.forward_pose(image, image.flip(0)), other.forward_pose(image, image.flip(0))
-        )
+    assert_same_outputs(model, other, image, sparse, validity, k)
     with pytest.raises(ValueError, match="indoor"):
         build(name, "indoor").restore(str(path))
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from helpers import assert_same_outputs
 from uncle_bench_plugins.models import build_fusionnet, build_kbnet, build_voiced
 from uncle_bench_plugins.models.fusionnet import ScaffNetInitWarning
 from uncle_bench_plugins.models.official_import import (
@@ -179,14 +180,7 @@ def test_export_import_round_trip(name, setting, tmp_path):
     back = import_official_checkpoint(name, [tmp_path / "d.pth", tmp_path / "p.pth"], setting)
     assert back.import_info["train_step"] == 42
     image, sparse, validity, k = inputs()
-    with torch.no_grad():
-        assert torch.equal(
-            model.forward_depth(image, sparse, validity, k),
-            back.forward_depth(image, sparse, validity, k),
-        )
-        assert torch.equal(
-            model.forward_pose(image, image.flip(0)), back.forward_pose(image, image.flip(0))
-        )
+    assert_same_outputs(model, back, image, sparse, validity, k)
 
 
 def test_missing_tensor_is_named(tmp_path):

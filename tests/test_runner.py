@@ -5,7 +5,7 @@ import pytest
 import torch
 
 import fake_datasets
-from uncle_bench import runner as runner_module
+from helpers import crash_in_stage
 from uncle_bench.config import build_config
 from uncle_bench.database import ResultStore
 from uncle_bench.plugins import PluginSource, load_registry
@@ -60,22 +60,13 @@ def test_crash_keeps_finished_stages_and_resume_matches_an_uninterrupted_run(tmp
     reference = run_sequence(smoke(), db_url=str(tmp_path / "ref.sqlite"), workdir=tmp_path / "w", registry=registry)
 
     db = str(tmp_path / "r.sqlite")
-    real_train = runner_module.train_stage
-
-    def crash_in_stage_3(model, strategy, ctx, *args, **kwargs):
-        if ctx.stage == 3:
-            raise RuntimeError("simulated crash")
-        return real_train(model, strategy, ctx, *args, **kwargs)
-
-    monkeypatch.setattr(runner_module, "train_stage", crash_in_stage_3)
-    with pytest.raises(RuntimeError, match="simulated crash"):
+    with crash_in_stage(monkeypatch, 3), pytest.raises(RuntimeError, match="simulated crash"):
         run_sequence(smoke(), db_url=db, workdir=tmp_path / "w", registry=registry)
     store = ResultStore(db)
     run = store.runs()[0]
     assert run["status"] == "failed"
     assert [s["stage"] for s in store.stages(run["id"])] == [0, 1, 2]  # finished stages kept
 
-    monkeypatch.setattr(runner_module, "train_stage", real_train)
     resumed = resume_run(run["id"], db_url=db, workdir=tmp_path / "w", registry=registry)
     assert resumed.run_id == run["id"]
     assert ResultStore(db).runs()[0]["status"] == "complete"

@@ -14,7 +14,7 @@ import torch.nn.functional as F
 from torch import nn
 
 import fake_datasets
-from uncle_bench import runner as runner_module
+from helpers import crash_in_stage
 from uncle_bench.config import TrainConfig, build_config
 from uncle_bench.data import BatchStream, make_batch
 from uncle_bench.database import ResultStore
@@ -726,17 +726,8 @@ def test_strategy_runs_through_the_runner_and_resumes(tmp_path, monkeypatch, nam
         assert [b["dataset"] for b in state["buffers"]] == reference.datasets
 
     db = str(tmp_path / "r.sqlite")
-    real_train = runner_module.train_stage
-
-    def crash_in_stage_3(model, strategy, ctx, *args, **kwargs):
-        if ctx.stage == 3:
-            raise RuntimeError("simulated crash")
-        return real_train(model, strategy, ctx, *args, **kwargs)
-
-    monkeypatch.setattr(runner_module, "train_stage", crash_in_stage_3)
-    with pytest.raises(RuntimeError, match="simulated crash"):
+    with crash_in_stage(monkeypatch, 3), pytest.raises(RuntimeError, match="simulated crash"):
         run_sequence(config, db_url=db, workdir=tmp_path / "w", registry=registry)
-    monkeypatch.setattr(runner_module, "train_stage", real_train)
     run_id = ResultStore(db).runs()[0]["id"]
     resumed = resume_run(run_id, db_url=db, workdir=tmp_path / "w", registry=registry)
     for metric in reference.matrices:
