@@ -748,7 +748,7 @@ PAPER_MODELS = ["voiced", "fusionnet", "kbnet"]
 @pytest.mark.slow
 @pytest.mark.parametrize("model", PAPER_MODELS)
 @pytest.mark.parametrize("name", FIVE)
-def test_paper_models_with_each_strategy(tmp_path, model, name):
+def test_paper_models_with_each_strategy_run_and_resume(tmp_path, monkeypatch, model, name):
     registry, sequence = _registry()
     if model not in registry.names("models"):
         pytest.skip(f"model {model!r} is not registered yet")
@@ -756,8 +756,13 @@ def test_paper_models_with_each_strategy(tmp_path, model, name):
         name, sequence, model=model, height=32, backend="auto",
         train={"schedule": [{"lr": 1e-4, "until": 2}], "batch_size": 2},
     )
+    db = str(tmp_path / "r.sqlite")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # untrained ScaffNet prior, vmap fallback
-        result = run_sequence(config, db_url=str(tmp_path / "r.sqlite"), workdir=tmp_path / "w", registry=registry)
-    for metric, matrix in result.matrices.items():
+        reference = run_sequence(config, db_url=str(tmp_path / "ref.sqlite"), workdir=tmp_path / "w", registry=registry)
+        with crash_in_stage(monkeypatch, 3), pytest.raises(RuntimeError, match="simulated crash"):
+            run_sequence(config, db_url=db, workdir=tmp_path / "w", registry=registry)
+        resumed = resume_run(ResultStore(db).runs()[0]["id"], db_url=db, workdir=tmp_path / "w", registry=registry)
+    for metric, matrix in reference.matrices.items():
         assert not np.isnan(matrix[1:]).any(), metric
+        np.testing.assert_array_equal(resumed.matrices[metric], matrix)
