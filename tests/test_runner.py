@@ -82,6 +82,28 @@ def test_unknown_names_fail_before_any_training(tmp_path, registry):
         run_sequence(smoke(strategy={"name": "finetune", "params": {"lam": 1}}), db_url=str(tmp_path / "x.sqlite"), workdir=tmp_path, registry=registry)
 
 
+@pytest.mark.parametrize(
+    "override, expected",
+    [
+        ({"strategy": {"name": "ewc", "params": {"lambda_ewc": "abc"}}},
+         r"strategy 'ewc': invalid strategy.params:\n  strategy.params.lambda_ewc: Input should be a valid number.*\(got 'abc'\)"),
+        ({"strategy": {"name": "replay", "params": {"bufer": 3}}},
+         r"strategy 'replay': invalid strategy.params:\n  strategy.params.bufer: Extra inputs are not permitted \(got 3\)"),
+        ({"model": {"name": "scaffold-unet", "options": {"widht": 3}}},
+         r"model 'scaffold-unet': invalid model.options:\n  model.options.widht: Extra inputs are not permitted \(got 3\)"),
+    ],
+)
+def test_bad_model_options_and_strategy_params_fail_naming_the_field_before_data_is_prepared(
+    tmp_path, registry, monkeypatch, override, expected
+):
+    prepared = []
+    monkeypatch.setattr(fake_datasets._Fake, "prepare", lambda self: prepared.append(self.name))
+    with pytest.raises(ValueError, match=expected):
+        run_sequence(smoke(**override), db_url=str(tmp_path / "x.sqlite"), workdir=tmp_path, registry=registry)
+    assert prepared == []
+    assert not (tmp_path / "x.sqlite").exists() or ResultStore(str(tmp_path / "x.sqlite")).runs() == []
+
+
 def test_stage_one_can_start_from_a_checkpoint(tmp_path, registry):
     first = run_sequence(smoke(), db_url=str(tmp_path / "a.sqlite"), workdir=tmp_path / "w", registry=registry)
     ckpt = ResultStore(str(tmp_path / "a.sqlite")).stages(first.run_id)[3]["checkpoint"]

@@ -245,14 +245,20 @@ def parse_override(text: str) -> dict[str, Any]:
     return out
 
 
-def _format_error(exc: ValidationError, source: str) -> str:
-    lines = [f"invalid configuration ({source}):"]
+def validation_lines(exc: ValidationError, prefix: str = "") -> list[str]:
+    """One ``"  field: message (got value)"`` line per error of ``exc``; ``prefix`` (such as
+    ``"strategy.params"``) is put in front of each field path."""
+    lines = []
     for err in exc.errors():
-        field = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        field = ".".join([prefix] * bool(prefix) + [str(p) for p in err["loc"]]) or "(top level)"
         got = err.get("input")
         got_text = "" if isinstance(got, dict) else f" (got {got!r})"
         lines.append(f"  {field}: {err['msg']}{got_text}")
-    return "\n".join(lines)
+    return lines
+
+
+def _format_error(exc: ValidationError, source: str) -> str:
+    return "\n".join([f"invalid configuration ({source}):", *validation_lines(exc)])
 
 
 def build_config(

@@ -21,9 +21,10 @@ from typing import Any, Callable
 
 import numpy as np
 import torch
+from pydantic import ValidationError
 
 import uncle_bench
-from uncle_bench.config import RunConfig, stable_hash
+from uncle_bench.config import RunConfig, stable_hash, validation_lines
 from uncle_bench.data import BatchStream, make_batch, resolve_crop
 from uncle_bench.database import ResultRow, ResultStore
 from uncle_bench.evaluation import METRICS, UNITS, evaluate
@@ -68,7 +69,13 @@ def build_adapters(config: RunConfig, registry: Registry) -> list[DatasetAdapter
 
 def build_model(config: RunConfig, registry: Registry, setting: str) -> DepthModel:
     factory = registry.model(config.model.name)
-    model = factory(setting, **config.model.options)
+    try:
+        model = factory(setting, **config.model.options)
+    except ValidationError as exc:
+        lines = validation_lines(exc, "model.options")
+        raise ValueError(
+            "\n".join([f"model {config.model.name!r}: invalid model.options:", *lines])
+        ) from exc
     if not isinstance(model, DepthModel):
         raise TypeError(
             f"model factory {config.model.name!r} returned {type(model).__name__}, not a DepthModel"
@@ -80,6 +87,11 @@ def build_strategy(config: RunConfig, registry: Registry) -> CLStrategy:
     cls = registry.strategy(config.strategy.name)
     try:
         params = cls.Params(**config.strategy.params)
+    except ValidationError as exc:
+        lines = validation_lines(exc, "strategy.params")
+        raise ValueError(
+            "\n".join([f"strategy {config.strategy.name!r}: invalid strategy.params:", *lines])
+        ) from exc
     except Exception as exc:
         raise ValueError(f"strategy {config.strategy.name!r}: invalid strategy.params: {exc}") from exc
     return cls(params)
@@ -181,16 +193,17 @@ def _execute(config, *, db_url, workdir, registry, progress, echo, resume_id) ->
     seed_everything(config.seed)
 
     adapters = build_adapters(config, registry)
-    for adapter in adapters:
-        echo(f"preparing dataset {adapter.name}")
-        adapter.prepare()
     setting = adapters[0].setting
+    # model and strategy first: a bad option fails before any dataset is prepared (rendered)
     torch.manual_seed(derive_seed(config.seed, "model-init"))
     model = build_model(config, registry, setting).to(device)
     if config.model.checkpoint:
         model.restore(config.model.checkpoint)
     strategy = build_strategy(config, registry)
     optimizer = make_optimizer(model, config.train)
+    for adapter in adapters:
+        echo(f"preparing dataset {adapter.name}")
+        adapter.prepare()
 
     store = ResultStore(db_url)
     names = [a.name for a in adapters]
