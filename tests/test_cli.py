@@ -68,3 +68,26 @@ def test_run_errors_are_clear(cli_registry, tmp_path):
     assert out.exit_code == 2 and "train.batch_size" in out.stderr
     out = invoke("report", "--db", str(tmp_path / "missing.sqlite"))
     assert out.exit_code == 2 and "does not exist" in out.stderr
+
+
+def test_info_strategy_lists_every_hyper_parameter_with_its_default(cli_registry):
+    import json
+
+    from uncle_bench.plugins import get_registry
+
+    registry = get_registry()
+    for name in registry.names("strategies"):
+        out = invoke("info", "strategy", name, "--json")
+        assert out.exit_code == 0, out.stdout
+        data = json.loads(out.stdout)
+        fields = registry.strategy(name).Params.model_fields
+        assert [p["name"] for p in data["params"]] == list(fields)
+        assert data["summary"] == registry.entry("strategies", name).description
+    text = invoke("info", "strategy", "ewc").stdout
+    assert "strategy.params.lambda_ewc (float, default 1.0)" in text
+    assert "strategy.params.fisher_mode ('per_sample' | 'per_batch', default 'per_sample')" in text
+    assert "no hyper-parameters" in invoke("info", "strategy", "finetune").stdout
+    bad = invoke("info", "strategy", "ewx")
+    assert bad.exit_code == 2 and "Did you mean 'ewc'" in bad.stderr
+    wrong = invoke("info", "sequence", "x")
+    assert wrong.exit_code == 2 and "'model' and 'strategy'" in wrong.stderr

@@ -766,3 +766,23 @@ def test_paper_models_with_each_strategy_run_and_resume(tmp_path, monkeypatch, m
     for metric, matrix in reference.matrices.items():
         assert not np.isnan(matrix[1:]).any(), metric
         np.testing.assert_array_equal(resumed.matrices[metric], matrix)
+
+
+def test_params_describe_names_types_defaults_and_descriptions():
+    from typing import Literal
+
+    from pydantic import Field
+
+    from uncle_bench.interfaces import StrategyParams
+
+    class Toy(StrategyParams):
+        weight: float = Field(0.5, description="how much")
+        mode: Literal["a", "b"] = "a"
+        cap: int | None = None
+        needed: int
+
+    rows = {r["name"]: r for r in Toy.describe()}
+    assert list(rows) == ["weight", "mode", "cap", "needed"]
+    assert rows["weight"] == {"name": "weight", "type": "float", "default": 0.5, "required": False, "description": "how much"}
+    assert rows["mode"]["type"] == "'a' | 'b'" and rows["cap"]["type"] == "int | None"
+    assert rows["needed"]["required"] and rows["needed"]["default"] is None

@@ -151,14 +151,18 @@ def report(
 
 @app.command("info")
 def info(
-    kind: str = typer.Argument(..., help="model"),
-    name: str = typer.Argument(..., help="registered model name"),
-    setting: str = typer.Option("indoor", "--setting", help="indoor | outdoor"),
+    kind: str = typer.Argument(..., help="model | strategy"),
+    name: str = typer.Argument(..., help="registered model or strategy name"),
+    setting: str = typer.Option("indoor", "--setting", help="indoor | outdoor (models)"),
     as_json: bool = typer.Option(False, "--json"),
 ) -> None:
-    """Parameter counts (trainable depth network, frozen parts, pose network) and configuration."""
+    """A model's parameter counts (trainable depth network, frozen parts, pose network) and
+    configuration, or a strategy's hyper-parameters with their defaults."""
+    if kind == "strategy":
+        _strategy_info(name, as_json)
+        return
     if kind != "model":
-        _fail(f"info supports 'model', got {kind!r}")
+        _fail(f"info supports 'model' and 'strategy', got {kind!r}")
     if setting not in ("indoor", "outdoor"):
         _fail(f"--setting must be indoor or outdoor, got {setting!r}")
     try:
@@ -171,6 +175,28 @@ def info(
         return
     for key, value in data.items():
         typer.echo(f"{key}: {value}")
+
+
+def _strategy_info(name: str, as_json: bool) -> None:
+    registry = get_registry()
+    try:
+        cls = registry.strategy(name)
+    except PluginError as exc:
+        _fail(str(exc))
+    params = cls.Params.describe()
+    summary = registry.entry("strategies", name).description or (cls.__doc__ or "").strip().split("\n")[0]
+    if as_json:
+        data = {"name": name, "summary": summary, "params": params}
+        typer.echo(json.dumps(data, indent=2, default=str))
+        return
+    typer.echo(f"{name}: {summary}")
+    if not params:
+        typer.echo("  no hyper-parameters")
+    for p in params:
+        default = "required" if p["required"] else f"default {p['default']!r}"
+        typer.echo(f"  strategy.params.{p['name']} ({p['type']}, {default})")
+        if p["description"]:
+            typer.echo(f"      {p['description']}")
 
 
 @app.command("predict")

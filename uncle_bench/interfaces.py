@@ -17,6 +17,8 @@ Conventions shared by every interface (the harness relies on them):
 from __future__ import annotations
 
 import abc
+import types
+import typing
 from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar, Iterator, Literal, Mapping, Sequence
 
@@ -332,10 +334,40 @@ class DepthModel(nn.Module, abc.ABC):
 # --------------------------------------------------------------------------------------------
 
 
+def _type_name(annotation: Any) -> str:
+    """``int``, ``int | None``, ``'add' | 'split'`` (a ``Literal`` lists its choices)."""
+    if typing.get_origin(annotation) is typing.Literal:
+        return " | ".join(repr(a) for a in typing.get_args(annotation))
+    if typing.get_origin(annotation) in (typing.Union, types.UnionType):
+        return " | ".join(_type_name(a) for a in typing.get_args(annotation))
+    if annotation is type(None):
+        return "None"
+    return getattr(annotation, "__name__", None) or str(annotation).replace("typing.", "")
+
+
 class StrategyParams(BaseModel):
     """Base class of a strategy's hyper-parameters (unknown keys are rejected)."""
 
     model_config = ConfigDict(extra="forbid")
+
+    @classmethod
+    def describe(cls) -> list[dict[str, Any]]:
+        """One ``{"name", "type", "default", "description"}`` per hyper-parameter, in declaration
+        order (what ``uncle-bench info strategy NAME`` prints)."""
+        out = []
+        for name, info in cls.model_fields.items():
+            type_name = _type_name(info.annotation)
+            default = None if info.is_required() else info.get_default(call_default_factory=True)
+            out.append(
+                {
+                    "name": name,
+                    "type": type_name,
+                    "default": default,
+                    "required": info.is_required(),
+                    "description": info.description or "",
+                }
+            )
+        return out
 
 
 @dataclass
