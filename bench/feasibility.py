@@ -18,7 +18,7 @@
 Usage::
 
     python bench/feasibility.py [--twins synthetic-kitti ...] [--w-smoothness 0.1]
-        [--steps 200] [--lr 1e-3] [--threads 2] [--seed 0]
+        [--steps 200] [--lr 1e-3] [--option height=96 ...] [--threads 2] [--seed 0]
 """
 
 from __future__ import annotations
@@ -199,15 +199,26 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--num-train", type=int, default=384)
     parser.add_argument("--num-eval", type=int, default=64)
+    parser.add_argument(
+        "--option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="extra twin option, e.g. height=96 (numbers are parsed as numbers)",
+    )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     registry = load_registry()
     for name in args.twins:
-        adapter = registry.dataset(name)(
-            None, {"num_train": args.num_train, "num_eval": args.num_eval}
-        )
+        options = {"num_train": args.num_train, "num_eval": args.num_eval}
+        for item in args.option:
+            key, _, value = item.partition("=")
+            options[key] = float(value) if value.replace(".", "", 1).isdigit() else value
+            if isinstance(options[key], float) and options[key].is_integer():
+                options[key] = int(options[key])
+        adapter = registry.dataset(name)(None, options)
         adapter.prepare()
         max_depth = registry.model("scaffold-unet")(adapter.setting).prediction_range[1]
         bins = BINS[adapter.setting]
