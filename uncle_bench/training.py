@@ -135,9 +135,9 @@ def train_stage(
                 warnings.warn(
                     f"stage {ctx.stage} ({ctx.dataset.name}), steps up to {step + 1}: "
                     f"{100 * values['saturated']:.1f} % of the predicted pixels are at the output "
-                    f"bounds {model.prediction_range} of model {model.name!r}; the model has "
-                    "probably collapsed (no gradient through a saturated output). Try a lower "
-                    "learning rate.",
+                    f"bounds {model.prediction_range} of model {model.name!r} (averaged over the "
+                    "last log interval); the model has probably collapsed to a bound (a clamp "
+                    "without gradient, or a step too large). Try a lower learning rate.",
                     CollapseWarning,
                     stacklevel=2,
                 )
