@@ -1,15 +1,20 @@
-"""Can a twin be learned without ground truth? Three probes per synthetic twin.
+"""Can a twin be learned without ground truth? Four probes per synthetic twin.
 
 1. **Loss of the truth against the loss of the interpolation** (spec/synthetic-feasibility.md):
    the unsupervised loss (given poses, ``--w-smoothness``) of fixed depth maps on the first 16
    training triplets: the rendered depth (sky set to the setting's maximum prediction depth; the
    measured values at the sparse points, as ``scaffold-unet`` keeps them), the nearest-filled
-   linear scaffold that ``scaffold-unet`` starts from, and that scaffold scaled by
-   0.8 and 1.25. If the truth does not score lower than the scaffold there is nothing to learn.
-2. **Photometric sensitivity by depth**: how much the photometric terms (color + structure) rise
+   linear scaffold that ``scaffold-unet`` starts from, that scaffold scaled by 0.8 and 1.25, and
+   a collapsed ``scaffold-unet`` (its minimum depth everywhere but at the measurements, which its
+   masked residual keeps). If the truth does not score lower than the scaffold there is nothing
+   to learn; if the collapsed map scores lower than the scaffold, collapse is downhill.
+2. **Flat maps**: the photometric loss of depth maps that are constant (the measurements kept)
+   at 1, 3, 10 and 30 times the minimum depth, with the share of pixels projecting into the next
+   frame. A loss lower at the minimum than above it is a basin a collapsed model can sit in.
+3. **Photometric sensitivity by depth**: how much the photometric terms (color + structure) rise
    when the true depth of the pixels in one depth bin is scaled by 0.8 or 1.25, divided by the
    bin's pixel share. Near zero means the images do not constrain those pixels.
-3. With ``--steps N``: train ``scaffold-unet`` for N steps (batch 8, Adam ``--lr``, given poses),
+4. With ``--steps N``: train ``scaffold-unet`` for N steps (batch 8, Adam ``--lr``, given poses),
    then the MAE per depth bin of the untrained model (the scaffold) and the trained one, both on
    the evaluation ground truth inside the protocol's crop and on the dense rendered depth of every
    12th training triplet. The two sets of pixels differ: an outdoor twin's evaluation ground
@@ -35,6 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 
 from uncle_bench.data import BatchStream  # noqa: E402
 from uncle_bench.evaluation import bottom_center_crop, evaluate  # noqa: E402
+from uncle_bench.geometry import warp  # noqa: E402
 from uncle_bench.interfaces import collate  # noqa: E402
 from uncle_bench.losses import LossWeights, unsupervised_loss  # noqa: E402
 from uncle_bench.plugins import load_registry  # noqa: E402
@@ -67,7 +73,7 @@ def _triplets(adapter, indices):
 
 
 def probe_losses(
-    adapter, max_depth: float, w_smoothness: float, n: int = 16
+    adapter, max_depth: float, w_smoothness: float, n: int = 16, min_depth: float = 0.1
 ) -> dict[str, dict[str, float]]:
     """``{label: {"total": ..., term: ...}}`` for the truth, the scaffold and the scaled scaffolds
     on the first ``n`` training triplets of ``adapter`` (given poses)."""
@@ -76,6 +82,10 @@ def probe_losses(
     # the measured values where there are measurements, as scaffold-unet's output keeps them
     truth = torch.where(batch.validity > 0, batch.sparse_depth, truth)
     scaffold = scaffold_batch(batch.sparse_depth, fill="nearest")
+    # a collapsed scaffold-unet: the minimum depth everywhere but at the measurements
+    collapsed = torch.where(
+        batch.validity > 0, batch.sparse_depth, torch.full_like(truth, min_depth)
+    )
     weights = LossWeights(w_smoothness=w_smoothness)
     out = {}
     for label, depth in [
@@ -83,6 +93,7 @@ def probe_losses(
         ("scaffold", scaffold),
         ("scaffold x 0.8", scaffold * 0.8),
         ("scaffold x 1.25", scaffold * 1.25),
+        ("collapsed", collapsed),
     ]:
         total, terms, _ = unsupervised_loss(
             FixedDepth(depth, max_depth), batch, weights, pose_source="dataset"
@@ -91,11 +102,29 @@ def probe_losses(
     return out
 
 
-def loss_probe(adapter, max_depth: float, w_smoothness: float) -> None:
+def loss_probe(adapter, max_depth: float, w_smoothness: float, min_depth: float) -> None:
     print(f"  loss at w_smoothness {w_smoothness} (16 training triplets, given poses):")
-    for label, terms in probe_losses(adapter, max_depth, w_smoothness).items():
+    for label, terms in probe_losses(adapter, max_depth, w_smoothness, min_depth=min_depth).items():
         parts = "  ".join(f"{k} {v:.4f}" for k, v in terms.items() if k != "total")
         print(f"    {label:16s} total {terms['total']:.4f}   ({parts})")
+
+
+def flat_probe(adapter, min_depth: float, max_depth: float, n: int = 16) -> None:
+    """Photometric loss of flat maps (depth ``d`` everywhere but at the measurements) from the
+    minimum depth up: a loss that falls towards the minimum means a collapsed model sits in a
+    basin (most pixels then project out of the adjacent frames and read their border)."""
+    batch, _ = _triplets(adapter, range(min(n, adapter.num_train())))
+    photometric = LossWeights(w_sparse_depth=0.0, w_smoothness=0.0)
+    free = batch.validity == 0
+    print("  flat maps (the measurements kept), photometric loss / share projecting into t+1:")
+    for factor in (1, 3, 10, 30):
+        level = min(min_depth * factor, max_depth)
+        depth = torch.where(free, torch.full_like(batch.sparse_depth, level), batch.sparse_depth)
+        total, _, _ = unsupervised_loss(
+            FixedDepth(depth, max_depth), batch, photometric, pose_source="dataset"
+        )
+        _, inside = warp(batch.next, depth, batch.intrinsics, batch.pose_next)
+        print(f"    {level:6.2f} m   {float(total):.4f}   {float(inside[free].mean()):.3f}")
 
 
 def photometric_probe(adapter, max_depth: float, bins: list[float]) -> None:
@@ -220,10 +249,11 @@ def main(argv: list[str] | None = None) -> int:
                 options[key] = int(options[key])
         adapter = registry.dataset(name)(None, options)
         adapter.prepare()
-        max_depth = registry.model("scaffold-unet")(adapter.setting).prediction_range[1]
+        min_depth, max_depth = registry.model("scaffold-unet")(adapter.setting).prediction_range
         bins = BINS[adapter.setting]
         print(f"{name} ({adapter.setting}, {adapter.num_train()} training triplets)")
-        loss_probe(adapter, max_depth, args.w_smoothness)
+        loss_probe(adapter, max_depth, args.w_smoothness, min_depth)
+        flat_probe(adapter, min_depth, max_depth)
         photometric_probe(adapter, max_depth, bins)
         if args.steps > 0:
             training_probe(
