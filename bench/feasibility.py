@@ -153,7 +153,7 @@ def photometric_probe(adapter, max_depth: float, bins: list[float]) -> None:
 
 
 def _binned_mae(model, frames, bins) -> np.ndarray:
-    """``[[sum |d - gt|, count] per bin]`` over ``frames``: (image, sparse, validity, K, gt)."""
+    """``[[sum |d - gt|, count] per bin]`` over ``frames``: (image, sparse, validity, K, gt, crop)."""
     sums = np.zeros((len(bins) - 1, 2))
     with torch.no_grad():
         for image, sparse, validity, K, gt, crop in frames:
