@@ -38,10 +38,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
-from uncle_bench.data import BatchStream  # noqa: E402
+from uncle_bench.data import BatchStream, make_batch  # noqa: E402
 from uncle_bench.evaluation import bottom_center_crop, evaluate  # noqa: E402
 from uncle_bench.geometry import warp  # noqa: E402
-from uncle_bench.interfaces import collate  # noqa: E402
 from uncle_bench.losses import LossWeights, unsupervised_loss  # noqa: E402
 from uncle_bench.plugins import load_registry  # noqa: E402
 from uncle_bench.scaffold import scaffold_batch  # noqa: E402
@@ -64,29 +63,27 @@ class FixedDepth:
 
 
 def _triplets(adapter, indices):
-    batch = collate([adapter.train_sample(i) for i in indices])
-    poses = [adapter.train_pose(i) for i in indices]
-    batch.pose_prev = torch.stack([p[0] for p in poses])
-    batch.pose_next = torch.stack([p[1] for p in poses])
+    """The training triplets (their given poses included) and the dense depth of frame t."""
+    batch = make_batch(adapter, indices)
     truth = torch.stack([adapter.train_depth(i) for i in indices])
     return batch, truth
 
 
 def probe_losses(
-    adapter, max_depth: float, w_smoothness: float, n: int = 16, min_depth: float = 0.1
+    adapter, weights: LossWeights, depth_range: tuple[float, float], n: int = 16
 ) -> dict[str, dict[str, float]]:
-    """``{label: {"total": ..., term: ...}}`` for the truth, the scaffold and the scaled scaffolds
-    on the first ``n`` training triplets of ``adapter`` (given poses)."""
+    """``{label: {"total": ..., term: ...}}`` on the first ``n`` training triplets of ``adapter``
+    (given poses) for the truth, the scaffold, the scaled scaffolds and a collapsed map;
+    ``depth_range`` is scaffold-unet's prediction range (sky -> its maximum)."""
+    min_depth, max_depth = depth_range
     batch, truth = _triplets(adapter, range(min(n, adapter.num_train())))
+    measured = batch.validity > 0
     truth = torch.where(truth > 0, truth, torch.full_like(truth, max_depth))
     # the measured values where there are measurements, as scaffold-unet's output keeps them
-    truth = torch.where(batch.validity > 0, batch.sparse_depth, truth)
+    truth = torch.where(measured, batch.sparse_depth, truth)
     scaffold = scaffold_batch(batch.sparse_depth, fill="nearest")
     # a collapsed scaffold-unet: the minimum depth everywhere but at the measurements
-    collapsed = torch.where(
-        batch.validity > 0, batch.sparse_depth, torch.full_like(truth, min_depth)
-    )
-    weights = LossWeights(w_smoothness=w_smoothness)
+    collapsed = torch.where(measured, batch.sparse_depth, torch.full_like(truth, min_depth))
     out = {}
     for label, depth in [
         ("truth", truth),
@@ -102,9 +99,10 @@ def probe_losses(
     return out
 
 
-def loss_probe(adapter, max_depth: float, w_smoothness: float, min_depth: float) -> None:
+def loss_probe(adapter, depth_range: tuple[float, float], w_smoothness: float) -> None:
     print(f"  loss at w_smoothness {w_smoothness} (16 training triplets, given poses):")
-    for label, terms in probe_losses(adapter, max_depth, w_smoothness, min_depth=min_depth).items():
+    weights = LossWeights(w_smoothness=w_smoothness)
+    for label, terms in probe_losses(adapter, weights, depth_range).items():
         parts = "  ".join(f"{k} {v:.4f}" for k, v in terms.items() if k != "total")
         print(f"    {label:16s} total {terms['total']:.4f}   ({parts})")
 
@@ -252,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
         min_depth, max_depth = registry.model("scaffold-unet")(adapter.setting).prediction_range
         bins = BINS[adapter.setting]
         print(f"{name} ({adapter.setting}, {adapter.num_train()} training triplets)")
-        loss_probe(adapter, max_depth, args.w_smoothness, min_depth)
+        loss_probe(adapter, (min_depth, max_depth), args.w_smoothness)
         flat_probe(adapter, min_depth, max_depth)
         photometric_probe(adapter, max_depth, bins)
         if args.steps > 0:

@@ -17,10 +17,9 @@ import torch
 from uncle_bench.config import PRESETS
 from uncle_bench.evaluation import bottom_center_crop
 from uncle_bench.geometry import warp
-from uncle_bench.interfaces import EvalProtocol, EvalSample, TrainSample, collate
-from uncle_bench.losses import LossWeights, unsupervised_loss
+from uncle_bench.interfaces import EvalProtocol, EvalSample, TrainSample
+from uncle_bench.losses import LossWeights
 from uncle_bench.plugins import load_registry
-from uncle_bench.scaffold import scaffold_batch
 from uncle_bench_plugins.datasets.synthetic import (
     CACHE_STATS,
     GENERATOR_VERSION,
@@ -386,17 +385,16 @@ def test_camera_motion_per_frame(default_twins, name):
             assert float(rot) < 0.2  # a few degrees
 
 
-class _FixedDepth:
-    """A stand-in model for ``unsupervised_loss`` that predicts a given depth map."""
+def _feasibility():
+    """``bench/feasibility.py`` as a module (its loss probe is what this test checks)."""
+    import importlib.util
+    from pathlib import Path
 
-    def __init__(self, depth: torch.Tensor, max_depth: float):
-        self.depth, self.max_depth = depth, max_depth
-
-    def forward_depth(self, *inputs):
-        return self.depth
-
-    def extra_losses(self, *inputs):
-        return {}
+    path = Path(__file__).resolve().parents[1] / "bench" / "feasibility.py"
+    spec = importlib.util.spec_from_file_location("feasibility", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 _SMOOTHNESS_BOUND = pytest.mark.xfail(
@@ -420,18 +418,8 @@ def test_the_truth_scores_a_lower_loss_than_the_scaffold_at_the_quick_weights(tm
     weights and the given poses, the rendered depth (sky at the outdoor prediction maximum)
     scores a lower unsupervised loss than the scaffold ``scaffold-unet`` starts from."""
     ad = BY_NAME[name](str(tmp_path_factory.mktemp("feasibility")), {"num_train": 16, "num_eval": 1})
-    batch = collate([ad.train_sample(i) for i in range(ad.num_train())])
-    poses = [ad.train_pose(i) for i in range(ad.num_train())]
-    batch.pose_prev = torch.stack([p[0] for p in poses])
-    batch.pose_next = torch.stack([p[1] for p in poses])
-    far = {"indoor": 8.0, "outdoor": 100.0}[ad.setting]
-    truth = torch.stack([ad.train_depth(i) for i in range(ad.num_train())])
-    truth = torch.where(truth > 0, truth, torch.full_like(truth, far))
-    truth = torch.where(batch.validity > 0, batch.sparse_depth, truth)  # as scaffold-unet keeps them
+    depth_range = load_registry().model("scaffold-unet")(ad.setting).prediction_range
     weights = LossWeights(**PRESETS["quick"]["loss"])
-    totals = {}
-    for label, depth in (("truth", truth), ("scaffold", scaffold_batch(batch.sparse_depth, "nearest"))):
-        totals[label], _, _ = unsupervised_loss(
-            _FixedDepth(depth, far), batch, weights, pose_source="dataset"
-        )
-    assert float(totals["truth"]) < 0.97 * float(totals["scaffold"]), totals
+    losses = _feasibility().probe_losses(ad, weights, depth_range, n=16)
+    totals = {k: losses[k]["total"] for k in ("truth", "scaffold")}
+    assert totals["truth"] < 0.97 * totals["scaffold"], totals

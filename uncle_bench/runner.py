@@ -67,15 +67,17 @@ def build_adapters(config: RunConfig, registry: Registry) -> list[DatasetAdapter
     return adapters
 
 
+def _invalid(kind: str, name: str, field: str, exc: ValidationError) -> ValueError:
+    """``kind 'name': invalid field:`` and one line per failing sub-field of ``field``."""
+    return ValueError("\n".join([f"{kind} {name!r}: invalid {field}:", *validation_lines(exc, field)]))
+
+
 def build_model(config: RunConfig, registry: Registry, setting: str) -> DepthModel:
     factory = registry.model(config.model.name)
     try:
         model = factory(setting, **config.model.options)
     except ValidationError as exc:
-        lines = validation_lines(exc, "model.options")
-        raise ValueError(
-            "\n".join([f"model {config.model.name!r}: invalid model.options:", *lines])
-        ) from exc
+        raise _invalid("model", config.model.name, "model.options", exc) from exc
     if not isinstance(model, DepthModel):
         raise TypeError(
             f"model factory {config.model.name!r} returned {type(model).__name__}, not a DepthModel"
@@ -88,10 +90,7 @@ def build_strategy(config: RunConfig, registry: Registry) -> CLStrategy:
     try:
         params = cls.Params(**config.strategy.params)
     except ValidationError as exc:
-        lines = validation_lines(exc, "strategy.params")
-        raise ValueError(
-            "\n".join([f"strategy {config.strategy.name!r}: invalid strategy.params:", *lines])
-        ) from exc
+        raise _invalid("strategy", config.strategy.name, "strategy.params", exc) from exc
     except Exception as exc:
         raise ValueError(f"strategy {config.strategy.name!r}: invalid strategy.params: {exc}") from exc
     return cls(params)
