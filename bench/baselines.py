@@ -32,12 +32,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 from uncle_bench_plugins.datasets.synthetic import CACHE_STATS, SYNTHETIC_TWINS  # noqa: E402
 
 try:  # the harness's implementations when present
-    from uncle_bench.evaluation import error_metrics
+    from uncle_bench.evaluation.errors import error_metrics
 except ImportError:  # pragma: no cover - standalone fallback
     error_metrics = None
 
 try:
-    from uncle_bench.scaffold import linear_interpolate as _harness_linear
+    from uncle_bench.ops.scaffold import linear_interpolate as _harness_linear
 except ImportError:  # pragma: no cover
     _harness_linear = None
 

@@ -37,8 +37,8 @@ from scipy.spatial import Delaunay
 from torch.utils.flop_counter import FlopCounterMode
 
 from uncle_bench.interfaces import Batch
-from uncle_bench.losses import LossWeights, unsupervised_loss
-from uncle_bench.scaffold import linear_interpolate
+from uncle_bench.ops.losses import LossWeights, unsupervised_loss
+from uncle_bench.ops.scaffold import linear_interpolate
 from uncle_bench_plugins.models import build_fusionnet, build_kbnet, build_voiced
 from uncle_bench_plugins.models.fusionnet import ScaffNetInitWarning
 from uncle_bench_plugins.models.voiced import Scaffolder
@@ -222,7 +222,7 @@ def _scaffold_case(label: str, maps: list[np.ndarray], n: int) -> dict[str, Any]
         interpolator = LinearNDInterpolator(np.stack([ys, xs], 1), m[ys, xs], fill_value=0)
         return interpolator(query).reshape(h, w)
 
-    def point_location(m):  # the previous uncle_bench.scaffold: find_simplex per pixel
+    def point_location(m):  # the previous uncle_bench.ops.scaffold: find_simplex per pixel
         ys, xs = np.nonzero(m)
         points = np.stack([ys, xs], 1).astype(np.float64)
         tri = Delaunay(points)
@@ -345,7 +345,7 @@ def main(argv: list[str] | None = None) -> None:
         print(
             "\nVOICED scaffolding, ms per frame on the CPU (min over repeats): official ="
             " LinearNDInterpolator (the official VOICED code), simplex = find_simplex per pixel"
-            " (uncle_bench.scaffold before), raster = uncle_bench.scaffold now, batch8 = the"
+            " (uncle_bench.ops.scaffold before), raster = uncle_bench.ops.scaffold now, batch8 = the"
             " model's Scaffolder on 8 frames (thread pool), cached = a cache hit"
         )
         print(

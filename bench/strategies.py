@@ -28,9 +28,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
-from uncle_bench.config import build_config  # noqa: E402
-from uncle_bench.metrics import summarize  # noqa: E402
-from uncle_bench.runner import run_sequence  # noqa: E402
+from uncle_bench.engine.config import build_config  # noqa: E402
+from uncle_bench.engine.runner import run_sequence  # noqa: E402
+from uncle_bench.evaluation.cl_metrics import summarize  # noqa: E402
 
 STRATEGIES = ["finetune", "ewc", "lwf", "replay", "cmp", "ancl"]
 METRICS = [("mae", "MAE mm"), ("rmse", "RMSE mm"), ("imae", "iMAE 1/km"), ("irmse", "iRMSE 1/km")]

@@ -1,6 +1,6 @@
 """The paper's five training sequences, on the real datasets and on their synthetic twins."""
 
-from uncle_bench.plugins import hookimpl
+from uncle_bench.api import hookimpl
 
 #: name -> datasets in training order (paper, "Protocol"; the mixed sequence is in its Sup. Mat.)
 PAPER_SEQUENCES = {

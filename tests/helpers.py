@@ -6,7 +6,7 @@ import contextlib
 
 import torch
 
-from uncle_bench import runner as runner_module
+from uncle_bench.engine import runner as runner_module
 
 
 @contextlib.contextmanager

@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from uncle_bench import plugins as plugins_module
 from uncle_bench.cli import app
+from uncle_bench.core import loader as plugins_module
 
 runner = CliRunner()
 

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from uncle_bench.config import PRESETS, ConfigError, build_config, parse_override
+from uncle_bench.engine.config import PRESETS, ConfigError, build_config, parse_override
 
 
 def base(**extra):

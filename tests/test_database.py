@@ -3,7 +3,7 @@
 import pytest
 from sqlalchemy.exc import IntegrityError
 
-from uncle_bench.database import ResultRow, ResultStore, normalize_url
+from uncle_bench.results.store import ResultRow, ResultStore, normalize_url
 
 
 def make_run(store, **kw):

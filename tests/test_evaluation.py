@@ -1,4 +1,4 @@
-"""Tests of uncle_bench.evaluation against hand computations."""
+"""Tests of uncle_bench.evaluation.errors against hand computations."""
 
 from __future__ import annotations
 
@@ -9,7 +9,13 @@ import pytest
 import torch
 from torch import nn
 
-from uncle_bench.evaluation import METRICS, UNITS, bottom_center_crop, error_metrics, evaluate
+from uncle_bench.evaluation.errors import (
+    METRICS,
+    UNITS,
+    bottom_center_crop,
+    error_metrics,
+    evaluate,
+)
 from uncle_bench.interfaces import DatasetAdapter, DepthModel, EvalProtocol, EvalSample
 
 OPEN = EvalProtocol(min_depth=0.0, max_depth=100.0)

@@ -1,4 +1,4 @@
-"""Tests of uncle_bench.geometry: rotations, poses, projection and warping of a rendered scene."""
+"""Tests of uncle_bench.ops.geometry: rotations, poses, projection and warping of a rendered scene."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from uncle_bench.geometry import (
+from uncle_bench.ops.geometry import (
     axis_angle_to_matrix,
     backproject,
     euler_to_matrix,

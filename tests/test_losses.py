@@ -1,4 +1,4 @@
-"""Tests of uncle_bench.losses against hand computations."""
+"""Tests of uncle_bench.ops.losses against hand computations."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pydantic import ValidationError
 from torch import nn
 
 from uncle_bench.interfaces import Batch, DepthModel
-from uncle_bench.losses import (
+from uncle_bench.ops.losses import (
     LossWeights,
     color_loss,
     remove_outliers,
@@ -21,7 +21,7 @@ from uncle_bench.losses import (
     structure_loss,
     unsupervised_loss,
 )
-from uncle_bench.pose import PoseNet
+from uncle_bench.ops.pose import PoseNet
 
 
 def test_color_loss_hand_computation():

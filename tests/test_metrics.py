@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from uncle_bench.metrics import (
+from uncle_bench.evaluation.cl_metrics import (
     LOWER_IS_BETTER,
     average_forgetting,
     average_performance,

@@ -11,9 +11,9 @@ from scipy.interpolate import LinearNDInterpolator
 
 from helpers import assert_same_outputs
 from uncle_bench.interfaces import Batch, DatasetAdapter, EvalProtocol, EvalSample, TrainSample
-from uncle_bench.losses import unsupervised_loss
+from uncle_bench.ops.losses import unsupervised_loss
+from uncle_bench.ops.scaffold import linear_interpolate
 from uncle_bench.plugins import load_registry
-from uncle_bench.scaffold import linear_interpolate
 from uncle_bench_plugins.models import build_fusionnet, build_kbnet, build_voiced
 from uncle_bench_plugins.models.fusionnet import ScaffNetInitWarning, local_scale_match
 from uncle_bench_plugins.models.scaffnet import ScaffNet, load_scaffnet_weights, pretrain_scaffnet
@@ -496,7 +496,7 @@ def test_pretrain_scaffnet_rejects_mixed_settings(tmp_path):
 def test_predict_files_png_and_npy(tmp_path):
     import cv2
 
-    from uncle_bench.predict import PredictError, predict_files
+    from uncle_bench.engine.predict import PredictError, predict_files
 
     h, w = 40, 56
     rng = np.random.default_rng(0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from uncle_bench.pose import PoseNet
+from uncle_bench.ops.pose import PoseNet
 
 
 def test_parameter_count_matches_official():

@@ -6,10 +6,10 @@ import torch
 
 import fake_datasets
 from helpers import crash_in_stage
-from uncle_bench.config import build_config
-from uncle_bench.database import ResultStore
+from uncle_bench.engine.config import build_config
+from uncle_bench.engine.runner import resume_run, run_sequence
 from uncle_bench.plugins import PluginSource, load_registry
-from uncle_bench.runner import resume_run, run_sequence
+from uncle_bench.results.store import ResultStore
 
 
 @pytest.fixture
@@ -112,7 +112,7 @@ def test_stage_one_can_start_from_a_checkpoint(tmp_path, registry):
     # the untrained row of the continued run is the final row of the first run
     np.testing.assert_allclose(cont.matrices["mae"][0], first.matrices["mae"][3], rtol=1e-6)
     with pytest.raises(ValueError, match="expected 'scaffold-unet'"):
-        from uncle_bench.io import atomic_torch_save
+        from uncle_bench.core.atomic import atomic_torch_save
 
         bad = tmp_path / "bad.pt"
         atomic_torch_save({"model": "kbnet", "setting": "indoor", "state_dict": {}}, bad)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from uncle_bench.scaffold import linear_interpolate, scaffold_batch
+from uncle_bench.ops.scaffold import linear_interpolate, scaffold_batch
 
 
 def test_reproduces_a_plane_inside_the_hull_and_zero_outside():

@@ -15,21 +15,21 @@ from torch import nn
 
 import fake_datasets
 from helpers import crash_in_stage
-from uncle_bench.config import TrainConfig, build_config
-from uncle_bench.data import BatchStream, make_batch
-from uncle_bench.database import ResultStore
-from uncle_bench.interfaces import DepthModel, StageContext
-from uncle_bench.losses import LossWeights, unsupervised_loss
-from uncle_bench.plugins import PluginSource, load_registry
-from uncle_bench.runner import resume_run, run_sequence
-from uncle_bench.training import train_stage
-from uncle_bench_plugins.strategies import ANCL, CMP, EWC, STRATEGIES, LwF, Replay
-from uncle_bench_plugins.strategies._common import (
+from uncle_bench.api import (
     compute_fisher,
     crop_batch,
     named_depth_parameters,
     slice_batch,
 )
+from uncle_bench.engine.config import TrainConfig, build_config
+from uncle_bench.engine.runner import resume_run, run_sequence
+from uncle_bench.engine.stream import BatchStream, make_batch
+from uncle_bench.engine.training import train_stage
+from uncle_bench.interfaces import DepthModel, StageContext
+from uncle_bench.ops.losses import LossWeights, unsupervised_loss
+from uncle_bench.plugins import PluginSource, load_registry
+from uncle_bench.results.store import ResultStore
+from uncle_bench_plugins.strategies import ANCL, CMP, EWC, STRATEGIES, LwF, Replay
 from uncle_bench_plugins.strategies.cmp import embed_with_model, encoder_module
 
 FIVE = ["ewc", "lwf", "replay", "cmp", "ancl"]

@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 import torch
 
-from uncle_bench.config import PRESETS
-from uncle_bench.evaluation import bottom_center_crop
-from uncle_bench.geometry import warp
+from uncle_bench.engine.config import PRESETS
+from uncle_bench.evaluation.errors import bottom_center_crop
 from uncle_bench.interfaces import EvalProtocol, EvalSample, TrainSample
-from uncle_bench.losses import LossWeights
+from uncle_bench.ops.geometry import warp
+from uncle_bench.ops.losses import LossWeights
 from uncle_bench.plugins import load_registry
 from uncle_bench_plugins.datasets.synthetic import (
     CACHE_STATS,

@@ -14,11 +14,11 @@ import pytest
 import torch
 
 import fake_datasets
-from uncle_bench.config import TrainConfig
-from uncle_bench.data import BatchStream, make_batch
+from uncle_bench.engine.config import TrainConfig
+from uncle_bench.engine.stream import BatchStream, make_batch
+from uncle_bench.engine.training import CollapseWarning, saturated_share, train_stage
 from uncle_bench.interfaces import StageContext
-from uncle_bench.losses import LossWeights, unsupervised_loss
-from uncle_bench.training import CollapseWarning, saturated_share, train_stage
+from uncle_bench.ops.losses import LossWeights, unsupervised_loss
 from uncle_bench_plugins.datasets.synthetic import SyntheticNYUv2
 from uncle_bench_plugins.models.scaffold_unet import ScaffoldUNet
 from uncle_bench_plugins.strategies import Finetune

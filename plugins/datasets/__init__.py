@@ -1,6 +1,6 @@
 """Built-in datasets: the six synthetic twins (the real-data adapters register here too)."""
 
-from uncle_bench.plugins import hookimpl
+from uncle_bench.api import hookimpl
 
 from .file_lists import REAL_DATASETS
 from .synthetic import SYNTHETIC_TWINS

@@ -25,9 +25,9 @@ from typing import ClassVar
 import numpy as np
 import torch
 
-from uncle_bench.depth_io import read_image, read_intrinsics
-from uncle_bench.depth_io import read_sparse_depth as read_depth
-from uncle_bench.interfaces import DatasetAdapter, EvalProtocol, EvalSample, TrainSample
+from uncle_bench.api import DatasetAdapter, EvalProtocol, EvalSample, TrainSample
+from uncle_bench.api.io import read_image, read_intrinsics
+from uncle_bench.api.io import read_sparse_depth as read_depth
 
 ROLES = {
     "train_image": ("training", "train", "image"),

@@ -4,7 +4,7 @@ Each factory is called as ``factory(setting, **options)``; ``setting`` (``"indoo
 ``"outdoor"``) picks the configuration (:mod:`.settings`), options are validated per model.
 """
 
-from uncle_bench.plugins import hookimpl
+from uncle_bench.api import hookimpl
 
 from .commands import COMMANDS
 from .fusionnet import build_fusionnet

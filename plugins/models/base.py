@@ -18,7 +18,7 @@ from typing import Any
 
 import torch
 
-from uncle_bench.interfaces import DepthModel
+from uncle_bench.api import DepthModel
 
 from .layers import count_parameters
 

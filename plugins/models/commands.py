@@ -53,7 +53,7 @@ def pretrain_scaffnet_command(
     synthetic twins by default), for ``--set model.options.scaffnet_checkpoint=OUT``."""
     from tqdm import tqdm
 
-    from uncle_bench.plugins import get_registry
+    from uncle_bench.api import get_registry
 
     from .scaffnet import pretrain_scaffnet
 

@@ -37,10 +37,8 @@ import torch
 from pydantic import Field
 from torch import nn
 
-from uncle_bench.geometry import warp
-from uncle_bench.interfaces import Batch
-from uncle_bench.losses import color_loss, remove_outliers
-from uncle_bench.pose import PoseNet
+from uncle_bench.api import Batch
+from uncle_bench.api.ops import PoseNet, color_loss, remove_outliers, warp
 
 from .base import PaperModel
 from .decoders import MultiScaleDecoder

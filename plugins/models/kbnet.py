@@ -40,7 +40,7 @@ import torch
 from pydantic import Field, field_validator
 from torch import nn
 
-from uncle_bench.losses import remove_outliers
+from uncle_bench.api.ops import remove_outliers
 
 from .base import PaperModel, inverse_depth_to_depth
 from .decoders import MultiScaleDecoder

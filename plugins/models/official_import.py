@@ -66,7 +66,7 @@ from typing import Any, Callable, Mapping, Sequence
 import torch
 from torch import nn
 
-from uncle_bench.interfaces import DepthModel
+from uncle_bench.api import DepthModel
 
 __all__ = [
     "OfficialCheckpointError",

@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from uncle_bench.geometry import pose_from_vector
+from uncle_bench.api.ops import pose_from_vector
 
 from .layers import ConvBlock, make_activation
 

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from uncle_bench.interfaces import DatasetAdapter
+from uncle_bench.api import DatasetAdapter
 
 from .base import inverse_depth_to_depth
 from .decoders import MultiScaleDecoder
@@ -285,7 +285,7 @@ def pretrain_scaffnet(
             log.info("pretrain-scaffnet step %d/%d loss %.4f", step + 1, steps, value)
     seconds = time.perf_counter() - start
 
-    from uncle_bench.io import atomic_torch_save
+    from uncle_bench.api.io import atomic_torch_save
 
     tail = losses[-min(len(losses), 20) :]
     extra = {

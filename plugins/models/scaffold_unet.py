@@ -34,9 +34,8 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from uncle_bench.geometry import pose_from_vector
-from uncle_bench.interfaces import DepthModel
-from uncle_bench.scaffold import scaffold_batch
+from uncle_bench.api import DepthModel
+from uncle_bench.api.ops import pose_from_vector, scaffold_batch
 
 RANGES = {"indoor": (0.1, 8.0), "outdoor": (1.5, 100.0)}
 

@@ -42,9 +42,8 @@ import torch
 from pydantic import Field
 from torch import nn
 
-from uncle_bench.interfaces import Batch
-from uncle_bench.pose import PoseNet
-from uncle_bench.scaffold import linear_interpolate
+from uncle_bench.api import Batch
+from uncle_bench.api.ops import PoseNet, linear_interpolate
 
 from .base import PaperModel, inverse_depth_to_depth
 from .decoders import VOICEDDecoder

@@ -6,7 +6,7 @@ the official code differ, the choices are in each module's docstring and in CONT
 ("Strategies: choices where paper and code differ").
 """
 
-from uncle_bench.plugins import hookimpl
+from uncle_bench.api import hookimpl
 
 from .ancl import ANCL
 from .cmp import CMP

@@ -38,9 +38,16 @@ from typing import Any, Literal, Mapping
 import torch
 from pydantic import Field
 
-from uncle_bench.interfaces import StageContext
+from uncle_bench.api import (
+    StageContext,
+    ewc_penalty,
+    named_depth_parameters,
+    require,
+    to_cpu,
+    to_device,
+    trainable_copy,
+)
 
-from ._common import ewc_penalty, named_depth_parameters, require, scheduled_lr, to_cpu, to_device
 from .ewc import EWC, FisherParams
 
 
@@ -74,10 +81,7 @@ class ANCL(EWC):
         self.aux, self.aux_optimizer, self._aux_fisher_sum, self._aux_steps = None, None, None, 0
         if self.fisher is None:  # stage 1: no previous model to start from
             return
-        aux = copy.deepcopy(ctx.model)
-        for p in aux.parameters():
-            p.grad = None  # deepcopy copies the main model's last gradients
-        aux.train()
+        aux = trainable_copy(ctx.model)
         optimizer = ctx.make_optimizer(aux.depth_parameters() + aux.pose_parameters())
         if pending is not None and pending.get("aux_model") is not None:
             aux.load_state_dict(pending["aux_model"])
@@ -114,7 +118,7 @@ class ANCL(EWC):
         batch, self._new_batch = self._new_batch, None
         if self.aux is None or batch is None:
             return
-        lr = scheduled_lr(ctx, ctx.step - 1)
+        lr = ctx.lr_at(ctx.step - 1) if ctx.lr_at is not None else None
         if lr is not None:
             for group in self.aux_optimizer.param_groups:
                 group["lr"] = lr

@@ -52,10 +52,8 @@ import torch.nn.functional as F
 from pydantic import Field, model_validator
 from torch import nn
 
-from uncle_bench.interfaces import Batch, DepthModel, StageContext
-from uncle_bench.seeding import derive_seed
+from uncle_bench.api import Batch, DepthModel, StageContext, derive_seed
 
-from ._common import with_progress
 from .replay import Replay, ReplayParams
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -233,7 +231,7 @@ class CMP(Replay):
         model = ctx.model
         was_training = model.training
         model.eval()
-        bar = with_progress(ctx, chunks, desc=f"{self.name} buffer {adapter.name}", total=len(chunks))
+        bar = ctx.progress(chunks, desc=f"{self.name} buffer {adapter.name}", total=len(chunks))
         try:
             with torch.no_grad():
                 for chunk in bar:

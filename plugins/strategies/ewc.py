@@ -39,11 +39,12 @@ from typing import Any, Mapping
 import torch
 from pydantic import Field
 
-from uncle_bench.interfaces import CLStrategy, StageContext, StrategyParams
-
-from ._common import (
+from uncle_bench.api import (
+    CLStrategy,
     FisherBackend,
     FisherMode,
+    StageContext,
+    StrategyParams,
     check_tensors_match,
     compute_fisher,
     ewc_penalty,

@@ -7,7 +7,7 @@ restarts at each stage.
 
 from __future__ import annotations
 
-from uncle_bench.interfaces import CLStrategy, StrategyParams
+from uncle_bench.api import CLStrategy, StrategyParams
 
 
 class FinetuneParams(StrategyParams):

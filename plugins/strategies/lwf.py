@@ -22,16 +22,13 @@ between stages nothing (the frozen copy is the model the runner restores from th
 
 from __future__ import annotations
 
-import copy
 from typing import Any, Mapping
 
 import torch
 import torch.nn.functional as F
 from pydantic import Field
 
-from uncle_bench.interfaces import CLStrategy, StageContext, StrategyParams
-
-from ._common import require, to_cpu
+from uncle_bench.api import CLStrategy, StageContext, StrategyParams, frozen_copy, require, to_cpu
 
 STATE_VERSION = 1
 
@@ -60,13 +57,9 @@ class LwF(CLStrategy):
         self._pending = None
         self.frozen = None
         if ctx.stage > 1:
-            frozen = copy.deepcopy(ctx.model)
+            frozen = frozen_copy(ctx.model)
             if pending is not None and pending["frozen_model"] is not None:
                 frozen.load_state_dict(pending["frozen_model"])
-            for p in frozen.parameters():
-                p.grad = None  # deepcopy copies the model's last gradients
-            frozen.eval()
-            frozen.requires_grad_(False)
             self.frozen = frozen
         self._stage = ctx.stage
 

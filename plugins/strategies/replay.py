@@ -41,10 +41,17 @@ from typing import Any, Literal, Mapping
 import torch
 from pydantic import Field
 
-from uncle_bench.interfaces import Batch, CLStrategy, DatasetAdapter, StageContext, StrategyParams
-from uncle_bench.seeding import derive_seed
-
-from ._common import crop_batch, require, slice_batch, training_crop
+from uncle_bench.api import (
+    Batch,
+    CLStrategy,
+    DatasetAdapter,
+    StageContext,
+    StrategyParams,
+    crop_batch,
+    derive_seed,
+    require,
+    slice_batch,
+)
 
 STATE_VERSION = 1
 
@@ -151,7 +158,7 @@ class Replay(CLStrategy):
                 f"for buffer indices that were {expected[:3]} when the buffer was made; its "
                 "content changed since"
             )
-        crop = training_crop(ctx, adapter)
+        crop = ctx.train_crop(adapter)
         if crop is not None:
             height, width = batch.image.shape[-2:]
             if crop[0] > height or crop[1] > width:

@@ -20,7 +20,7 @@ from typing import Any, ClassVar, Mapping
 import numpy as np
 import torch
 
-from uncle_bench.interfaces import DatasetAdapter, EvalProtocol, EvalSample, Setting, TrainSample
+from uncle_bench.api import DatasetAdapter, EvalProtocol, EvalSample, Setting, TrainSample
 
 from . import cache, scenes, sensors
 from .render import render

@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from uncle_bench.interfaces import DepthModel
+from uncle_bench.core.interfaces import DepthModel
+from uncle_bench.core.params import module_device
 
 __all__ = [
     "PredictError",
@@ -34,7 +35,7 @@ __all__ = [
     "predict_files",
 ]
 
-from uncle_bench.depth_io import (  # noqa: E402  (re-exported)
+from uncle_bench.core.depth_files import (  # noqa: E402  (re-exported)
     PredictError,
     read_image,
     read_intrinsics,
@@ -43,18 +44,12 @@ from uncle_bench.depth_io import (  # noqa: E402  (re-exported)
 )
 
 
-def _model_device(model: torch.nn.Module) -> torch.device:
-    for p in model.parameters():
-        return p.device
-    return torch.device("cpu")
-
-
 def predict_arrays(
     model: DepthModel, image: np.ndarray, sparse_depth: np.ndarray, intrinsics: np.ndarray
 ) -> np.ndarray:
     """Dense ``(H, W)`` float32 metres from ``image (H, W, 3)`` in [0, 1], ``sparse_depth (H, W)``
     metres and ``intrinsics (3, 3)``; the model runs in eval mode without gradients."""
-    device = _model_device(model)
+    device = module_device(model)
     img = torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1)))[None].to(device)
     sparse = torch.from_numpy(np.ascontiguousarray(sparse_depth))[None, None].to(device)
     validity = (sparse > 0).to(sparse.dtype)

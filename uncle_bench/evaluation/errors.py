@@ -20,12 +20,13 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from uncle_bench.interfaces import DatasetAdapter, DepthModel, EvalProtocol, EvalSample
+from uncle_bench.core.interfaces import DatasetAdapter, DepthModel
+from uncle_bench.core.params import module_device
+from uncle_bench.core.samples import EvalProtocol, EvalSample
+from uncle_bench.evaluation.specs import METRICS, UNITS
 
 __all__ = ["METRICS", "UNITS", "bottom_center_crop", "error_metrics", "evaluate"]
 
-METRICS = ("mae", "rmse", "imae", "irmse")
-UNITS = {"mae": "mm", "rmse": "mm", "imae": "1/km", "irmse": "1/km"}
 
 
 def bottom_center_crop(x: Any, crop: tuple[int, int] | None) -> Any:
@@ -97,12 +98,6 @@ def error_metrics(prediction: Any, ground_truth: Any, protocol: EvalProtocol) ->
     }
 
 
-def _model_device(model: torch.nn.Module) -> torch.device:
-    for parameter in model.parameters():
-        return parameter.device
-    return torch.device("cpu")
-
-
 def evaluate(
     model: DepthModel,
     adapter: DatasetAdapter,
@@ -126,7 +121,7 @@ def evaluate(
     """
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-    device = _model_device(model) if device is None else torch.device(device)
+    device = module_device(model) if device is None else torch.device(device)
     protocol = adapter.protocol
     total = adapter.num_eval()
     indices: Any = range(total)

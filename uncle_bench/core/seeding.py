@@ -37,3 +37,9 @@ def set_rng_state(state: dict) -> None:
     torch.set_rng_state(state["torch"])
     if state.get("cuda") and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def seeded_generator(seed: int, *parts: object, device: str | torch.device = "cpu") -> torch.Generator:
+    """A ``torch.Generator`` seeded with :func:`derive_seed` ``(seed, *parts)``: a private,
+    reproducible random stream, e.g. ``seeded_generator(ctx.seed, "my-buffer", ctx.stage)``."""
+    return torch.Generator(device=device).manual_seed(derive_seed(seed, *parts))

@@ -20,7 +20,7 @@ from typing import Literal
 import torch
 from torch import nn
 
-from uncle_bench.geometry import pose_from_vector
+from uncle_bench.ops.geometry import pose_from_vector
 
 __all__ = ["PoseNet", "POSENET_KERNELS", "POSENET_FILTERS"]
 

@@ -8,8 +8,9 @@ from typing import Any, Iterable
 import numpy as np
 import pandas as pd
 
-from uncle_bench.evaluation import METRICS, UNITS
-from uncle_bench.metrics import summarize
+from uncle_bench.evaluation.cl_metrics import summarize
+from uncle_bench.evaluation.specs import METRICS, UNITS
+from uncle_bench.results.matrix import datasets_of, result_matrix
 
 LONG_COLUMNS = [
     "run_id", "model", "strategy", "sequence", "seed", "stage",
@@ -30,21 +31,11 @@ def long_table(rows: Iterable[dict[str, Any]]) -> pd.DataFrame:
 
 
 def run_matrix(df: pd.DataFrame, metric: str) -> tuple[np.ndarray, list[str]]:
-    """A[k-1, j-1] = a_j^k for stages k = 1..N of one run's long rows (NaN where missing)."""
-    sub = df[(df["metric"] == metric) & (df["stage"] >= 1)]
-    order = (
-        sub[["eval_index", "eval_dataset"]].drop_duplicates().sort_values("eval_index")
-        if "eval_index" in sub
-        else sub[["eval_dataset"]].drop_duplicates()
-    )
-    datasets = list(order["eval_dataset"])
-    n = len(datasets)
-    A = np.full((n, n), np.nan)
-    col = {d: i for i, d in enumerate(datasets)}
-    for _, r in sub.iterrows():
-        if 1 <= r["stage"] <= n:
-            A[int(r["stage"]) - 1, col[r["eval_dataset"]]] = r["value"]
-    return A, datasets
+    """A[k-1, j-1] = a_j^k for stages k = 1..N of one run's long rows (NaN where missing), and the
+    datasets in sequence order (:func:`uncle_bench.results.matrix.result_matrix`)."""
+    rows = df.to_dict("records")
+    datasets = datasets_of(rows)
+    return result_matrix(rows, metric, datasets)[1:], datasets
 
 
 def summary_table(rows: Iterable[dict[str, Any]]) -> pd.DataFrame:

@@ -18,7 +18,8 @@ from typing import Any, Literal, Mapping
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from uncle_bench.losses import LossWeights
+from uncle_bench.core.options import validation_lines
+from uncle_bench.ops.losses import LossWeights
 
 
 class ConfigError(ValueError):
@@ -98,6 +99,12 @@ class TrainConfig(_Strict):
     @property
     def length(self) -> int:
         return self.schedule[-1].until
+
+    def lr_at_step(self, step: int, steps_per_epoch: int) -> float:
+        """Learning rate at 0-based optimizer step ``step`` of a stage: the step itself is the
+        schedule position with ``unit == "steps"``, its 0-based epoch otherwise."""
+        position = step if self.unit == "steps" else step // max(1, steps_per_epoch)
+        return self.lr_at(position)
 
     def lr_at(self, position: int) -> float:
         """Learning rate for 0-based epoch (or step) ``position``."""
@@ -243,18 +250,6 @@ def parse_override(text: str) -> dict[str, Any]:
         cursor = cursor.setdefault(part, {})
     cursor[parts[-1]] = value
     return out
-
-
-def validation_lines(exc: ValidationError, prefix: str = "") -> list[str]:
-    """One ``"  field: message (got value)"`` line per error of ``exc``; ``prefix`` (such as
-    ``"strategy.params"``) is put in front of each field path."""
-    lines = []
-    for err in exc.errors():
-        field = ".".join([prefix] * bool(prefix) + [str(p) for p in err["loc"]]) or "(top level)"
-        got = err.get("input")
-        got_text = "" if isinstance(got, dict) else f" (got {got!r})"
-        lines.append(f"  {field}: {err['msg']}{got_text}")
-    return lines
 
 
 def _format_error(exc: ValidationError, source: str) -> str:

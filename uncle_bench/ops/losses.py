@@ -29,8 +29,9 @@ import torch
 import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 
-from uncle_bench.geometry import warp
-from uncle_bench.interfaces import Batch, DepthModel
+from uncle_bench.core.interfaces import DepthModel
+from uncle_bench.core.samples import Batch
+from uncle_bench.ops.geometry import warp
 
 __all__ = [
     "SSIM_C1",

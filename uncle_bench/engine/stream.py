@@ -12,8 +12,9 @@ from typing import Iterator, Sequence
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from uncle_bench.interfaces import Batch, DatasetAdapter, TrainSample, collate
-from uncle_bench.seeding import derive_seed
+from uncle_bench.core.interfaces import DatasetAdapter, resolve_crop  # noqa: F401 - re-exported
+from uncle_bench.core.samples import Batch, TrainSample, collate
+from uncle_bench.core.seeding import derive_seed
 
 
 def crop_sample(sample: TrainSample, crop: tuple[int, int] | None, x0: int, y0: int) -> TrainSample:
@@ -33,14 +34,6 @@ def crop_sample(sample: TrainSample, crop: tuple[int, int] | None, x0: int, y0: 
         sparse_depth=sample.sparse_depth[sl],
         intrinsics=K,
     )
-
-
-def resolve_crop(adapter: DatasetAdapter, setting: tuple[int, int] | str) -> tuple[int, int] | None:
-    if setting == "none":
-        return None
-    if setting == "dataset":
-        return adapter.train_crop
-    return tuple(setting)  # type: ignore[return-value]
 
 
 class _CroppedSplit(Dataset):
@@ -98,6 +91,8 @@ class BatchStream:
         self.steps_per_epoch = n // batch_size
         self.num_workers = num_workers
         self.epoch = 0
+        #: batches yielded since the start of the stage (the stream's position)
+        self.position = 0
 
     def _epoch_plan(self, epoch: int) -> list[list[tuple[int, int, int]]]:
         g = torch.Generator().manual_seed(derive_seed(self.seed, "batches", self.stage, epoch))
@@ -113,18 +108,35 @@ class BatchStream:
             for b in range(self.steps_per_epoch)
         ]
 
+    def state_dict(self) -> dict[str, int]:
+        """The stream's position: ``{"stage", "position"}`` (batches yielded this stage). The
+        batches themselves follow from the seed, so the position is all a resume needs."""
+        return {"stage": self.stage, "position": self.position}
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        """Continue after ``state["position"]`` batches of the same stage."""
+        if int(state.get("stage", self.stage)) != self.stage:
+            raise ValueError(
+                f"batch stream state is for stage {state.get('stage')}, this stream is stage "
+                f"{self.stage}"
+            )
+        self.position = int(state["position"])
+        self.epoch = self.position // self.steps_per_epoch
+
     def __iter__(self) -> Iterator[Batch]:
         split = _CroppedSplit(self.adapter, self.crop)
         while True:
-            plan = self._epoch_plan(self.epoch)
+            plan = self._epoch_plan(self.epoch)[self.position - self.epoch * self.steps_per_epoch :]
             if self.num_workers > 0:
                 loader = DataLoader(
                     split, batch_sampler=plan, collate_fn=collate, num_workers=self.num_workers
                 )
-                yield from loader
+                batches = iter(loader)
             else:
-                for group in plan:
-                    yield collate([split[item] for item in group])
+                batches = (collate([split[item] for item in group]) for group in plan)
+            for batch in batches:
+                self.position += 1
+                yield batch
             self.epoch += 1
 
 

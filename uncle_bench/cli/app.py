@@ -1,4 +1,4 @@
-"""``uncle-bench``: a thin command line over the Python API (``uncle_bench.runner`` and friends)."""
+"""``uncle-bench``: a thin command line over the Python API (``uncle_bench.engine.runner`` and friends)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,9 @@ from typing import List, Optional
 
 import typer
 
-from uncle_bench.config import ConfigError, build_config
-from uncle_bench.plugins import KINDS, PluginError, get_registry
+from uncle_bench.core.loader import get_registry
+from uncle_bench.core.registry import KINDS, PluginError
+from uncle_bench.engine.config import ConfigError, build_config
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
 
@@ -82,9 +83,9 @@ def run(
     """Train a model through a sequence and evaluate after every stage."""
     from tqdm import tqdm
 
-    from uncle_bench.evaluation import METRICS
-    from uncle_bench.report import format_matrix, format_summary
-    from uncle_bench.runner import resume_run, run_sequence
+    from uncle_bench.engine.runner import resume_run, run_sequence
+    from uncle_bench.evaluation.specs import METRICS
+    from uncle_bench.reporting.tables import format_matrix, format_summary
 
     overrides: dict = {}
     if model:
@@ -124,8 +125,8 @@ def report(
     run_id: Optional[str] = typer.Option(None, "--run", help="only this run"),
 ) -> None:
     """Print results: tidy long rows, or one summary row per (run, metric)."""
-    from uncle_bench.database import ResultStore, normalize_url
-    from uncle_bench.report import long_table, summary_table
+    from uncle_bench.reporting.tables import long_table, summary_table
+    from uncle_bench.results.store import ResultStore, normalize_url
 
     url = normalize_url(db)
     if url.startswith("sqlite:///") and not Path(url[len("sqlite:///"):]).exists():
@@ -213,7 +214,7 @@ def predict(
     """Run a trained model on one user's files and write the dense depth."""
     import torch
 
-    from uncle_bench.predict import predict_files
+    from uncle_bench.engine.predict import predict_files
 
     if not checkpoint.is_file():
         _fail(f"checkpoint {checkpoint} does not exist")

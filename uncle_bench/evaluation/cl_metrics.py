@@ -12,12 +12,11 @@ No torch, no database: these functions take numbers and return numbers.
 from __future__ import annotations
 
 import math
-from typing import Mapping, Sequence
+from typing import Sequence
 
 import numpy as np
 
-#: Direction of each error metric: True = lower is better.
-LOWER_IS_BETTER: Mapping[str, bool] = {"mae": True, "rmse": True, "imae": True, "irmse": True}
+from uncle_bench.evaluation.specs import LOWER_IS_BETTER  # noqa: E402,F401 - direction per metric
 
 CL_METRICS = ("average_forgetting_pct", "average_performance", "spto")
 

@@ -1,0 +1,198 @@
+"""The checkpoint formats of uncle-bench, both directions, in one place.
+
+Two kinds of file, each a ``torch.save`` dict written atomically (:mod:`uncle_bench.core.atomic`):
+
+* **model file** (``DepthModel.save``, ``import-checkpoint``): ``{"model": name, "setting":
+  "indoor" | "outdoor", "state_dict": ..., "extra": {...}}``.
+* **stage checkpoint** (``runs/RUN_ID/stage-K.pt``, written by the runner after stage K): the whole
+  resumable run state after that stage, ``{"format": "uncle-bench-stage", "format_version",
+  "stage", "stage_key", "model_name", "setting", "model", "optimizer", "strategy", "rng",
+  "stream", "config", "loss_history"}``. ``model`` is the model's ``state_dict``.
+
+:func:`read_model_file` reads the weights out of either, so ``predict`` and
+``model.checkpoint`` accept both.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import torch
+
+from uncle_bench.core.atomic import atomic_torch_save
+
+__all__ = [
+    "CheckpointError",
+    "ModelWeights",
+    "save_model_file",
+    "read_model_file",
+    "StageCheckpoint",
+    "save_stage_checkpoint",
+    "load_stage_checkpoint",
+    "STAGE_FORMAT",
+    "STAGE_FORMAT_VERSION",
+]
+
+STAGE_FORMAT = "uncle-bench-stage"
+STAGE_FORMAT_VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A file is not a readable uncle-bench checkpoint, or is for another model."""
+
+
+@dataclass
+class ModelWeights:
+    """The weights in a model file or stage checkpoint, with what they are for."""
+
+    model: str | None
+    setting: str | None
+    state_dict: Mapping[str, torch.Tensor]
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def _load(path: str | os.PathLike, map_location: Any = "cpu") -> Any:
+    path = Path(path)
+    if path.is_dir():
+        raise CheckpointError(f"{path}: is a directory, expected an uncle-bench checkpoint file")
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - pickle, zip and EOF errors all mean "not readable"
+        raise CheckpointError(
+            f"{path}: not a readable checkpoint ({type(exc).__name__}: {str(exc)[:120]})"
+        ) from None
+
+
+def save_model_file(model: Any, path: str | os.PathLike, extra: Mapping[str, Any] | None = None) -> None:
+    """Write ``model``'s weights with its name and setting (a *model file*)."""
+    atomic_torch_save(
+        {
+            "model": model.name,
+            "setting": model.setting,
+            "state_dict": model.state_dict(),
+            "extra": dict(extra or {}),
+        },
+        path,
+    )
+
+
+def _is_stage_checkpoint(payload: Any) -> bool:
+    return isinstance(payload, dict) and "model_name" in payload and "model" in payload
+
+
+def read_model_file(
+    path: str | os.PathLike,
+    *,
+    expect_model: str | None = None,
+    expect_setting: str | None = None,
+) -> ModelWeights:
+    """The weights of a model file or a stage checkpoint.
+
+    :raises CheckpointError: not a checkpoint, or (with ``expect_model``/``expect_setting``) one
+        for another model or setting; the message names the file and both.
+    """
+    payload = _load(path)
+    if _is_stage_checkpoint(payload):
+        weights = ModelWeights(
+            payload["model_name"],
+            payload.get("setting"),
+            payload["model"],
+            {"stage": payload.get("stage"), "stage_key": payload.get("stage_key")},
+        )
+    elif isinstance(payload, dict) and "state_dict" in payload:
+        weights = ModelWeights(
+            payload.get("model"), payload.get("setting"), payload["state_dict"],
+            dict(payload.get("extra") or {}),
+        )
+    else:
+        raise CheckpointError(f"{path}: not an uncle-bench checkpoint (no 'state_dict' key)")
+    if expect_model is not None and (
+        weights.model != expect_model or (expect_setting is not None and weights.setting != expect_setting)
+    ):
+        raise CheckpointError(
+            f"{path}: checkpoint is for model {weights.model!r} ({weights.setting}), "
+            f"expected {expect_model!r} ({expect_setting})"
+        )
+    return weights
+
+
+def peek_setting(path: str | os.PathLike) -> str | None:
+    """The setting recorded in a model file or stage checkpoint (``None`` if it has none)."""
+    payload = _load(path)
+    return payload.get("setting") if isinstance(payload, dict) else None
+
+
+@dataclass
+class StageCheckpoint:
+    """The resumable state of a run after stage ``stage`` (see the module docstring)."""
+
+    stage: int
+    stage_key: str
+    model_name: str
+    setting: str
+    model: Mapping[str, Any]
+    optimizer: Mapping[str, Any]
+    strategy: Mapping[str, Any]
+    rng: Mapping[str, Any]
+    stream: Mapping[str, Any] = field(default_factory=dict)
+    config: Mapping[str, Any] = field(default_factory=dict)
+    loss_history: list = field(default_factory=list)
+
+    def to_payload(self) -> dict[str, Any]:
+        return {
+            "format": STAGE_FORMAT,
+            "format_version": STAGE_FORMAT_VERSION,
+            "stage": self.stage,
+            "stage_key": self.stage_key,
+            "model_name": self.model_name,
+            "setting": self.setting,
+            "model": self.model,
+            "optimizer": self.optimizer,
+            "strategy": self.strategy,
+            "rng": self.rng,
+            "stream": dict(self.stream),
+            "config": dict(self.config),
+            "loss_history": list(self.loss_history),
+        }
+
+
+def save_stage_checkpoint(checkpoint: StageCheckpoint, path: str | os.PathLike) -> None:
+    """Write ``checkpoint`` atomically to ``path``."""
+    atomic_torch_save(checkpoint.to_payload(), path)
+
+
+_REQUIRED = ("stage", "stage_key", "model_name", "model", "optimizer", "strategy", "rng")
+
+
+def load_stage_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") -> StageCheckpoint:
+    """Read a stage checkpoint; :class:`CheckpointError` names the file and the missing key."""
+    payload = _load(path, map_location)
+    if not isinstance(payload, dict):
+        raise CheckpointError(f"{path}: not a stage checkpoint (a {type(payload).__name__})")
+    missing = [k for k in _REQUIRED if k not in payload]
+    if missing:
+        raise CheckpointError(f"{path}: not a stage checkpoint (no {missing[0]!r} key)")
+    version = payload.get("format_version", STAGE_FORMAT_VERSION)
+    if version > STAGE_FORMAT_VERSION:
+        raise CheckpointError(
+            f"{path}: stage checkpoint format {version} is newer than this uncle-bench reads "
+            f"({STAGE_FORMAT_VERSION}); upgrade uncle-bench"
+        )
+    return StageCheckpoint(
+        stage=int(payload["stage"]),
+        stage_key=payload["stage_key"],
+        model_name=payload["model_name"],
+        setting=payload.get("setting", ""),
+        model=payload["model"],
+        optimizer=payload["optimizer"],
+        strategy=payload["strategy"],
+        rng=payload["rng"],
+        stream=payload.get("stream", {}),
+        config=payload.get("config", {}),
+        loss_history=payload.get("loss_history", []),
+    )

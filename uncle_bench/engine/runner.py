@@ -1,0 +1,424 @@
+"""Run a sequence D_1 -> ... -> D_N in named phases around one resumable state.
+
+Phases, in order (each a small function below; :class:`RunHooks` fires an event after each)::
+
+    setup            configure torch, build model / strategy / adapters, prepare the datasets,
+                     create the run in the database or reopen it, restore the last checkpoint
+    evaluate 0       the untrained model on every dataset (``eval.untrained``): the reference
+                     for "did this stage learn"
+    for stage k:     before_stage -> steps -> after_stage -> save -> evaluate -> write
+    finish           the run's status and wall time
+
+Stage k >= 1 trains on D_k from stage k-1's final weights and optimizer state (as the official
+code restores it), then evaluates that final checkpoint on all N datasets: j <= k enter the
+continual-learning metrics, j > k are kept for forward transfer. Each stage's rows are written in
+one transaction. :class:`RunState` holds everything a resume needs (model, optimizer, strategy,
+RNG, the batch stream's position) and its ``state_dict()`` is what a stage checkpoint stores
+(:mod:`uncle_bench.core.checkpoint`). Each stage has an identity hash
+(:mod:`uncle_bench.engine.identity`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+import uncle_bench
+from uncle_bench.core.checkpoint import (
+    StageCheckpoint,
+    load_stage_checkpoint,
+    save_stage_checkpoint,
+)
+from uncle_bench.core.interfaces import (
+    CLStrategy,
+    DatasetAdapter,
+    DepthModel,
+    Progress,
+    StageContext,
+    as_progress,
+)
+from uncle_bench.core.loader import get_registry
+from uncle_bench.core.registry import Registries
+from uncle_bench.core.seeding import derive_seed, rng_state, seed_everything, set_rng_state
+from uncle_bench.engine.build import (
+    build_adapters,
+    build_model,
+    build_strategy,
+    describe_device,
+    plugin_provenance,
+    resolve_device,
+)
+from uncle_bench.engine.config import RunConfig
+from uncle_bench.engine.identity import stage_key, untrained_key
+from uncle_bench.engine.optim import adam, lr_at_step, make_optimizer
+from uncle_bench.engine.stream import BatchStream, make_batch, resolve_crop
+from uncle_bench.engine.training import StageLog, train_stage
+from uncle_bench.evaluation.cl_metrics import summarize
+from uncle_bench.evaluation.errors import evaluate
+from uncle_bench.evaluation.specs import METRICS, UNITS
+from uncle_bench.ops.losses import unsupervised_loss
+from uncle_bench.results.matrix import result_matrices
+from uncle_bench.results.store import ResultRow, ResultStore
+
+__all__ = [
+    "RunResult",
+    "RunHooks",
+    "RunState",
+    "run_sequence",
+    "resume_run",
+    "setup",
+    "evaluate_untrained",
+    "run_stage",
+    "finish",
+    "evaluate_all",
+    "result_matrices",
+]
+
+
+@dataclass
+class RunResult:
+    run_id: str
+    datasets: list[str]
+    #: metric -> (N+1) x N array; row 0 = untrained (NaN if not evaluated), row k = after stage k
+    matrices: dict[str, np.ndarray]
+    summary: dict[str, dict[str, float]]
+    wall_time_s: float
+    stage_keys: list[str] = field(default_factory=list)
+
+
+class RunHooks:
+    """Named events the runner fires; subclass and override any (all default to nothing).
+
+    Each receives the :class:`RunState`; ``after_stage`` also the stage's :class:`StageLog`,
+    ``after_evaluate`` the stage number and its rows.
+    """
+
+    def after_setup(self, run: "RunState") -> None: ...
+
+    def before_stage(self, run: "RunState", stage: int) -> None: ...
+
+    def after_stage(self, run: "RunState", stage: int, log: StageLog) -> None: ...
+
+    def after_evaluate(self, run: "RunState", stage: int, rows: list[ResultRow]) -> None: ...
+
+    def after_run(self, run: "RunState", status: str) -> None: ...
+
+
+@dataclass
+class RunState:
+    """The state of one run between phases; :meth:`state_dict` is what a resume needs."""
+
+    config: RunConfig
+    registry: Registries
+    device: torch.device
+    adapters: list[DatasetAdapter]
+    model: DepthModel
+    strategy: CLStrategy
+    optimizer: torch.optim.Optimizer
+    workdir: Path
+    echo: Callable[[str], None]
+    progress: Progress
+    hooks: RunHooks
+    store: ResultStore | None = None
+    run_id: str = ""
+    #: last finished stage (0: none), and its identity hash
+    stage: int = 0
+    stage_key: str = ""
+    stage_keys: list[str] = field(default_factory=list)
+    done_stages: dict[int, dict] = field(default_factory=dict)
+    stream: BatchStream | None = None
+    started: float = field(default_factory=time.perf_counter)
+
+    @property
+    def names(self) -> list[str]:
+        return [a.name for a in self.adapters]
+
+    @property
+    def run_dir(self) -> Path:
+        return self.workdir / "runs" / self.run_id
+
+    def state_dict(self, loss_history: list | None = None) -> StageCheckpoint:
+        """Model, optimizer, strategy, RNG and batch-stream position after stage ``stage``."""
+        return StageCheckpoint(
+            stage=self.stage,
+            stage_key=self.stage_key,
+            model_name=self.config.model.name,
+            setting=self.model.setting,
+            model=self.model.state_dict(),
+            optimizer=self.optimizer.state_dict(),
+            strategy=self.strategy.state_dict(),
+            rng=rng_state(),
+            stream=self.stream.state_dict() if self.stream is not None else {},
+            config=self.config.model_dump(mode="json"),
+            loss_history=list(loss_history or []),
+        )
+
+    def load_state_dict(self, state: StageCheckpoint) -> None:
+        self.model.load_state_dict(state.model)
+        self.optimizer.load_state_dict(state.optimizer)
+        self.strategy.load_state_dict(state.strategy)
+        set_rng_state(state.rng)
+        self.stage, self.stage_key = state.stage, state.stage_key
+
+
+# --------------------------------------------------------------------------------------------
+# Setup
+# --------------------------------------------------------------------------------------------
+
+
+def _configure_torch(config: RunConfig) -> torch.device:
+    device = resolve_device(config.device)
+    if config.num_threads:
+        torch.set_num_threads(config.num_threads)
+    if device.type == "cpu":
+        torch.use_deterministic_algorithms(True, warn_only=True)
+    seed_everything(config.seed)
+    return device
+
+
+def _build(config: RunConfig, registry: Registries, device: torch.device, workdir, echo,
+           progress, hooks) -> RunState:
+    """Model and strategy first: a bad option fails before any dataset is prepared (rendered)."""
+    adapters = build_adapters(config, registry)
+    torch.manual_seed(derive_seed(config.seed, "model-init"))
+    model = build_model(config, registry, adapters[0].setting).to(device)
+    if config.model.checkpoint:
+        model.restore(config.model.checkpoint)
+    strategy = build_strategy(config, registry)
+    optimizer = make_optimizer(model, config.train)
+    return RunState(config, registry, device, adapters, model, strategy, optimizer, Path(workdir),
+                    echo, progress, hooks)
+
+
+def _open_run(run: RunState, resume_id: str | None) -> None:
+    """Create the run row, or reopen ``resume_id`` and read its finished stages."""
+    config, store = run.config, run.store
+    if resume_id is None:
+        run.run_id = store.create_run(
+            model=config.model.name,
+            strategy=config.strategy.name,
+            sequence=config.sequence,
+            datasets=run.names,
+            seed=config.seed,
+            preset=config.preset,
+            config=config.model_dump(mode="json"),
+            config_hash=config.hash(),
+            harness_version=uncle_bench.__version__,
+            torch_version=torch.__version__,
+            device=describe_device(run.device),
+            plugins=plugin_provenance(run.registry, config, run.names),
+        )
+        return
+    run.run_id = resume_id
+    run.done_stages = {s["stage"]: s for s in store.stages(resume_id)}
+    store.mark_running(resume_id)
+
+
+def _restore(run: RunState) -> None:
+    """Load the checkpoint of the last finished stage, if any."""
+    trained = sorted(k for k in run.done_stages if k >= 1)
+    if not trained:
+        return
+    last = trained[-1]
+    if trained != list(range(1, last + 1)):
+        raise ValueError(f"run {run.run_id}: finished stages {trained} are not contiguous")
+    path = run.done_stages[last]["checkpoint"]
+    if not path or not Path(path).is_file():
+        raise FileNotFoundError(f"run {run.run_id}: checkpoint of stage {last} not found at {path}")
+    run.load_state_dict(load_stage_checkpoint(path, map_location=run.device))
+    run.stage_keys = [run.done_stages[k]["stage_key"] for k in trained]
+    run.echo(f"resuming after stage {last} from {path}")
+
+
+def setup(config: RunConfig, *, db_url: str, workdir: str | Path, registry: Registries | None = None,
+          progress: Callable | None = None, echo: Callable[[str], None] | None = None,
+          hooks: RunHooks | None = None, resume_id: str | None = None) -> RunState:
+    """Phase ``setup``: everything before the first stage. Returns the :class:`RunState`."""
+    started = time.perf_counter()
+    registry = registry or get_registry()
+    device = _configure_torch(config)
+    run = _build(config, registry, device, workdir, echo or (lambda _msg: None),
+                 as_progress(progress), hooks or RunHooks())
+    run.started = started
+    for adapter in run.adapters:
+        run.echo(f"preparing dataset {adapter.name}")
+        adapter.prepare()
+    run.store = ResultStore(db_url)
+    _open_run(run, resume_id)
+    run.run_dir.mkdir(parents=True, exist_ok=True)
+    run.echo(f"run {run.run_id}: {config.model.name} / {config.strategy.name} on "
+             f"{' -> '.join(run.names)}")
+    _restore(run)
+    run.hooks.after_setup(run)
+    return run
+
+
+# --------------------------------------------------------------------------------------------
+# Evaluation
+# --------------------------------------------------------------------------------------------
+
+
+def evaluate_all(run: RunState) -> list[ResultRow]:
+    """Phase ``evaluate``: the current model on every dataset of the sequence, one row per
+    (dataset, metric)."""
+    rows = []
+    for j, adapter in enumerate(run.adapters, start=1):
+        scores = evaluate(run.model, adapter, device=run.device, batch_size=run.config.eval.batch_size)
+        for metric in METRICS:
+            rows.append(
+                ResultRow(
+                    eval_dataset=adapter.name,
+                    eval_index=j,
+                    metric=metric,
+                    value=float(scores[metric]),
+                    unit=UNITS[metric],
+                    num_images=int(scores["num_images"]),
+                )
+            )
+    return rows
+
+
+def evaluate_untrained(run: RunState) -> None:
+    """Phase ``evaluate 0``: the untrained model, once, before stage 1 (``eval.untrained``)."""
+    if not run.config.eval.untrained or 0 in run.done_stages or run.stage > 0:
+        return
+    t0 = time.perf_counter()
+    rows = evaluate_all(run)
+    run.store.write_stage(run.run_id, 0, None, rows, stage_key=untrained_key(run.config), steps=0,
+                          wall_time_s=time.perf_counter() - t0)
+    run.hooks.after_evaluate(run, 0, rows)
+
+
+# --------------------------------------------------------------------------------------------
+# One stage
+# --------------------------------------------------------------------------------------------
+
+
+def make_context(run: RunState, k: int) -> StageContext:
+    """The :class:`StageContext` of stage ``k`` (its callables close over the run's config)."""
+    config, device = run.config, run.device
+    adapter = run.adapters[k - 1]
+    spe = max(1, adapter.num_train() // config.train.batch_size)
+
+    def loss_fn(model, batch):
+        return unsupervised_loss(model, batch, config.loss, outlier_removal=config.train.outlier_removal,
+                                 pose_source=config.train.pose)
+
+    return StageContext(
+        stage=k,
+        model=run.model,
+        dataset=adapter,
+        previous=run.adapters[: k - 1],
+        device=device,
+        seed=config.seed,
+        batch_size=config.train.batch_size,
+        loss_fn=loss_fn,
+        make_optimizer=lambda params: adam(params, config.train.schedule[0].lr),
+        make_batch=lambda a, idx: make_batch(a, idx).to(device),
+        config=config,
+        progress=run.progress,
+        num_stages=len(run.adapters),
+        lr_at=lambda step: lr_at_step(config.train, step, spe),
+        train_crop=lambda a: resolve_crop(a, config.train.crop),
+    )
+
+
+def _save(run: RunState, k: int, log: StageLog) -> Path:
+    """Phase ``save``: the stage checkpoint ``runs/RUN_ID/stage-K.pt``."""
+    path = run.run_dir / f"stage-{k}.pt"
+    save_stage_checkpoint(run.state_dict(log.loss_history), path)
+    return path
+
+
+def run_stage(run: RunState, k: int) -> None:
+    """Train stage ``k`` and evaluate it: before_stage, steps, after_stage, save, evaluate, write."""
+    t0 = time.perf_counter()
+    adapter, config = run.adapters[k - 1], run.config
+    key = stage_key(run.stage_key, config, adapter, k)
+    torch.manual_seed(derive_seed(config.seed, "stage", k))
+    ctx = make_context(run, k)
+    run.stream = BatchStream(adapter, config.train.batch_size, config.seed, k,
+                             resolve_crop(adapter, config.train.crop), config.data.num_workers)
+    run.hooks.before_stage(run, k)
+    run.strategy.before_stage(ctx)
+    log = train_stage(run.model, run.strategy, ctx, run.stream, run.optimizer, config.train,
+                      run.progress)
+    run.strategy.after_stage(ctx)
+    run.stage, run.stage_key = k, key
+    run.hooks.after_stage(run, k, log)
+    checkpoint = _save(run, k, log)
+    rows = evaluate_all(run)
+    run.store.write_stage(run.run_id, k, adapter.name, rows, stage_key=key, steps=log.steps,
+                          wall_time_s=time.perf_counter() - t0, checkpoint=str(checkpoint))
+    run.stage_keys.append(key)
+    run.hooks.after_evaluate(run, k, rows)
+    mae = {r.eval_dataset: r.value for r in rows if r.metric == "mae"}
+    run.echo(f"stage {k} done: MAE (mm) " + ", ".join(f"{n} {v:.1f}" for n, v in mae.items()))
+
+
+# --------------------------------------------------------------------------------------------
+# The whole run
+# --------------------------------------------------------------------------------------------
+
+
+def finish(run: RunState, status: str) -> RunResult:
+    """Phase ``finish``: record ``status`` and the wall time; read the matrices back."""
+    run.store.finish_run(run.run_id, status, time.perf_counter() - run.started)
+    run.hooks.after_run(run, status)
+    matrices = result_matrices(run.store.long_rows(run.run_id), run.names)
+    summary = {m: summarize(matrices[m][1:]) for m in METRICS}
+    return RunResult(run.run_id, run.names, matrices, summary,
+                     time.perf_counter() - run.started, list(run.stage_keys))
+
+
+def execute(run: RunState) -> RunResult:
+    """Every phase after setup; the run ends ``complete`` or, on any error, ``failed``."""
+    status = "failed"
+    try:
+        evaluate_untrained(run)
+        for k in range(run.stage + 1, len(run.adapters) + 1):
+            run_stage(run, k)
+        status = "complete"
+    finally:
+        if status != "complete":
+            run.store.finish_run(run.run_id, status, time.perf_counter() - run.started)
+    try:
+        return finish(run, status)
+    finally:
+        run.store.close()
+
+
+def run_sequence(config: RunConfig, *, db_url: str, workdir: str | Path,
+                 registry: Registries | None = None, progress: Callable | None = None,
+                 echo: Callable[[str], None] | None = None,
+                 hooks: RunHooks | None = None) -> RunResult:
+    """Train and evaluate ``config`` end to end; every finished stage is in the database."""
+    run = setup(config, db_url=db_url, workdir=workdir, registry=registry, progress=progress,
+                echo=echo, hooks=hooks)
+    return execute(run)
+
+
+def resume_run(run_id: str, *, db_url: str, workdir: str | Path,
+               registry: Registries | None = None, progress: Callable | None = None,
+               echo: Callable[[str], None] | None = None,
+               hooks: RunHooks | None = None) -> RunResult:
+    """Continue run ``run_id`` after its last finished stage, with the configuration stored in
+    the database and the model, optimizer, strategy and RNG state of that stage's checkpoint.
+    Finished stages are neither retrained nor rewritten."""
+    store = ResultStore(db_url)
+    try:
+        runs = {r["id"]: r for r in store.runs()}
+    finally:
+        store.close()
+    if run_id not in runs:
+        raise ValueError(f"no run {run_id!r} in {db_url}")
+    config = RunConfig.model_validate(runs[run_id]["config"])
+    run = setup(config, db_url=db_url, workdir=workdir, registry=registry, progress=progress,
+                echo=echo, hooks=hooks, resume_id=run_id)
+    return execute(run)
+

@@ -1,0 +1,1 @@
+"""Reporting: tables and text from the results database."""

@@ -1,0 +1,1 @@
+"""Results: the transactional store (:mod:`.store`) and rows -> matrix (:mod:`.matrix`)."""
