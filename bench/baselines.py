@@ -3,7 +3,7 @@
 For each twin at its default size (or ``--height/--width``), on the evaluation split:
 
 * ``linear``: piecewise-linear interpolation over the Delaunay triangulation of the sparse
-  points, nearest point outside their convex hull (``uncle_bench.scaffold.linear_interpolate``
+  points, nearest point outside their convex hull (``uncle_bench.ops.scaffold.linear_interpolate``
   with ``fill="nearest"`` when available);
 * ``nearest``: the nearest sparse point everywhere.
 

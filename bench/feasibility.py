@@ -38,12 +38,12 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
+from uncle_bench.api import load_registry  # noqa: E402
 from uncle_bench.engine.stream import BatchStream, make_batch  # noqa: E402
 from uncle_bench.evaluation.errors import bottom_center_crop, evaluate  # noqa: E402
 from uncle_bench.ops.geometry import warp  # noqa: E402
 from uncle_bench.ops.losses import LossWeights, unsupervised_loss  # noqa: E402
 from uncle_bench.ops.scaffold import scaffold_batch  # noqa: E402
-from uncle_bench.plugins import load_registry  # noqa: E402
 
 BINS = {"indoor": [0.0, 1.5, 3.0, 5.0, 10.0], "outdoor": [0.0, 5.0, 10.0, 20.0, 40.0, 100.0]}
 

@@ -11,7 +11,7 @@ it prints the parameter counts (trainable depth / frozen / pose), the forward GF
 of the depth network and of the pose network (``torch.utils.flop_counter.FlopCounterMode``; 1 FLOP
 = 1 multiply or add; VOICED's CPU scaffolding is not a FLOP), the seconds of one training step
 (depth forward, two pose forwards, the unsupervised loss with warping
-(:func:`uncle_bench.losses.unsupervised_loss`, incl. the model's extra terms), backward, Adam
+(:func:`uncle_bench.ops.losses.unsupervised_loss`, incl. the model's extra terms), backward, Adam
 step) and the inference milliseconds per frame (eval mode, no gradients). It runs on CUDA when
 available. On a CPU the paper-crop rows default to a batch of 2 (``--batch`` to change it; the
 batch used is printed); ``--scaffold`` adds the VOICED scaffolding timings.
@@ -36,7 +36,7 @@ from scipy.interpolate import LinearNDInterpolator
 from scipy.spatial import Delaunay
 from torch.utils.flop_counter import FlopCounterMode
 
-from uncle_bench.interfaces import Batch
+from uncle_bench.api import Batch
 from uncle_bench.ops.losses import LossWeights, unsupervised_loss
 from uncle_bench.ops.scaffold import linear_interpolate
 from uncle_bench_plugins.models import build_fusionnet, build_kbnet, build_voiced

@@ -1,8 +1,8 @@
 """The six built-in strategies (finetune + the paper's five) on one sequence with one model.
 
 For each strategy and seed, one run of the preset (``quick`` by default: 300 steps per stage on
-384 training triplets per twin) through :func:`uncle_bench.runner.run_sequence`; then the table of
-Average Forgetting (%), Average Performance and SPTO (``uncle_bench.metrics.summarize`` on the
+384 training triplets per twin) through :func:`uncle_bench.engine.runner.run_sequence`; then the table of
+Average Forgetting (%), Average Performance and SPTO (``uncle_bench.evaluation.cl_metrics.summarize`` on the
 stage rows ``RunResult.matrices[metric][1:]``) for MAE, RMSE (mm) and iMAE, iRMSE (1/km), the mean
 over seeds (``± std`` with several seeds). Usage::
 
@@ -18,33 +18,26 @@ means the earlier datasets got *better*.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
 from uncle_bench.engine.config import build_config  # noqa: E402
 from uncle_bench.engine.runner import run_sequence  # noqa: E402
+from uncle_bench.evaluation.aggregate import aggregate_seeds  # noqa: E402
 from uncle_bench.evaluation.cl_metrics import summarize  # noqa: E402
+from uncle_bench.evaluation.specs import METRIC_SPECS  # noqa: E402
 
 STRATEGIES = ["finetune", "ewc", "lwf", "replay", "cmp", "ancl"]
-METRICS = [("mae", "MAE mm"), ("rmse", "RMSE mm"), ("imae", "iMAE 1/km"), ("irmse", "iRMSE 1/km")]
+METRICS = [(m.name, f"{m.label} {m.unit}") for m in METRIC_SPECS]
 COLUMNS = [("average_forgetting_pct", "AF %"), ("average_performance", "AP"), ("spto", "SPTO")]
 
 
 def _cell(values: list[float]) -> str:
-    values = [v for v in values if not math.isnan(v)]
-    if not values:
-        return "nan"
-    mean = float(np.mean(values))
-    if len(values) == 1:
-        return f"{mean:.2f}"
-    return f"{mean:.2f}±{float(np.std(values, ddof=1)):.2f}"
+    return aggregate_seeds(values).format(".2f")
 
 
 def format_table(summaries: dict[str, list[dict[str, dict[str, float]]]]) -> str:

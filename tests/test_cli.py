@@ -1,16 +1,86 @@
-"""The command line: names, plugins, run, report (on an in-test dataset plugin installed as a dist)."""
+"""The command line: names, plugins, run, report, info (on in-test plugins installed as dists)."""
 
 import csv
 import io
+import json
 from pathlib import Path
 
 import pytest
+import typer
 from typer.testing import CliRunner
 
-from uncle_bench.cli import app
+from uncle_bench.cli import add_plugin_commands, app
 from uncle_bench.core import loader as plugins_module
+from uncle_bench.core.loader import get_registry
 
 runner = CliRunner()
+
+#: every dataset the installed plugins register (the live registry, not a hard-coded list)
+DATASETS = get_registry().names("datasets")
+
+TINY_MODEL = """
+from typing import Literal
+
+import torch
+from pydantic import Field
+from torch import nn
+
+from uncle_bench import hookimpl
+from uncle_bench.api import DepthModel, Options
+
+
+class TinyOptions(Options):
+    width: int = Field(4, description="channels of the only layer")
+    head: Literal["a", "b"] = "a"
+
+
+class Tiny(DepthModel):
+    name = "tiny"
+
+    def __init__(self, setting, width=4, head="a"):
+        super().__init__(setting, 0.1, 10.0)
+        self.depth_net = nn.Conv2d(3, width, 1)
+        self.pose_net = nn.Linear(1, 1)
+
+    def forward_depth(self, image, sparse_depth, validity, intrinsics):
+        return self.depth_net(image)[:, :1]
+
+    def forward_pose(self, image_t, image_tau):
+        return torch.eye(4).expand(image_t.shape[0], 4, 4)
+
+
+def build_tiny(setting, **options):
+    return Tiny(setting, **TinyOptions(**options).model_dump())
+
+
+build_tiny.Options = TinyOptions
+
+
+@hookimpl
+def uncle_bench_register_models(register):
+    register("tiny", build_tiny, "a one-layer test model")
+    register("tiny-plain", lambda setting: Tiny(setting))
+"""
+
+#: a third-party plugin that registers a strategy and a command the built-ins already have
+DUP_PLUGIN = """
+from uncle_bench import hookimpl
+from uncle_bench.interfaces import CLStrategy
+
+
+class MyMethod(CLStrategy):
+    name = "finetune"
+
+
+@hookimpl
+def uncle_bench_register_strategies(register):
+    register("finetune", MyMethod, "a clashing strategy")
+
+
+@hookimpl
+def uncle_bench_register_commands(register):
+    register("import-checkpoint", lambda: None, "a clashing command")
+"""
 
 
 @pytest.fixture
@@ -71,10 +141,6 @@ def test_run_errors_are_clear(cli_registry, tmp_path):
 
 
 def test_info_strategy_lists_every_hyper_parameter_with_its_default(cli_registry):
-    import json
-
-    from uncle_bench.plugins import get_registry
-
     registry = get_registry()
     for name in registry.names("strategies"):
         out = invoke("info", "strategy", name, "--json")
@@ -90,4 +156,120 @@ def test_info_strategy_lists_every_hyper_parameter_with_its_default(cli_registry
     bad = invoke("info", "strategy", "ewx")
     assert bad.exit_code == 2 and "Did you mean 'ewc'" in bad.stderr
     wrong = invoke("info", "sequence", "x")
-    assert wrong.exit_code == 2 and "'model' and 'strategy'" in wrong.stderr
+    assert wrong.exit_code == 2 and "'model', 'strategy' and 'dataset'" in wrong.stderr
+    plural = invoke("info", "datasets", "x")
+    assert plural.exit_code == 2 and "Did you mean 'dataset'?" in plural.stderr
+
+
+@pytest.mark.parametrize("name", DATASETS)
+def test_info_dataset_shows_setting_protocol_crop_and_options(name):
+    cls = get_registry().dataset(name)
+    out = invoke("info", "dataset", name, "--json")
+    assert out.exit_code == 0, out.stdout + out.stderr
+    data = json.loads(out.stdout)
+    assert data["name"] == name and data["setting"] == cls.setting
+    protocol = cls.protocol
+    assert data["protocol"] == {
+        "min_depth": protocol.min_depth,
+        "max_depth": protocol.max_depth,
+        "crop": None if protocol.crop is None else list(protocol.crop),
+    }
+    assert data["train_crop"] == (None if cls.train_crop is None else list(cls.train_crop))
+    fields = list(cls.Options.model_fields)
+    assert [o["name"] for o in data["options"]] == fields
+    text = invoke("info", "dataset", name)
+    assert text.exit_code == 0, text.stdout + text.stderr
+    lines = text.stdout.splitlines()
+    assert lines[0].startswith(f"{name}: ")
+    assert f"  setting: {cls.setting}" in lines
+    assert any(line.startswith(f"  protocol: min_depth {protocol.min_depth} m, max_depth "
+                               f"{protocol.max_depth} m") for line in lines)
+    crop = "none (full frame)" if cls.train_crop is None else "{}x{}".format(*cls.train_crop)
+    assert f"  train_crop: {crop}" in lines
+    for p in data["options"]:
+        assert any(line.startswith(f"    data.datasets.{name}.options.{p['name']} ({p['type']}, ")
+                   for line in lines)
+    if not fields:
+        assert any(line.startswith("  options: ") for line in lines)
+
+
+def test_info_dataset_without_declared_options_accepts_any_key(cli_registry):
+    text = invoke("info", "dataset", "fake-a")
+    assert text.exit_code == 0, text.stderr
+    assert "  setting: indoor" in text.stdout
+    assert "  protocol: min_depth 0.2 m, max_depth 5.0 m, crop none (full frame)" in text.stdout
+    assert "  options: not declared (any key accepted)" in text.stdout
+    data = json.loads(invoke("info", "dataset", "fake-a", "--json").stdout)
+    assert data["options"] == [] and data["any_option_accepted"] is True
+    assert data["protocol"] == {"min_depth": 0.2, "max_depth": 5.0, "crop": None}
+    bad = invoke("info", "dataset", "fake-x")
+    assert bad.exit_code == 2 and "unknown dataset 'fake-x'" in bad.stderr
+    assert "Did you mean" in bad.stderr
+
+
+@pytest.fixture
+def tiny_model_registry(install_fake_plugin, monkeypatch):
+    install_fake_plugin("tiny-model", "0.1", "tiny_model_dist", TINY_MODEL)
+    monkeypatch.setattr(plugins_module, "_DEFAULT", None)
+    yield
+    plugins_module._DEFAULT = None
+
+
+def test_info_model_lists_the_factory_options(tiny_model_registry):
+    text = invoke("info", "model", "tiny")
+    assert text.exit_code == 0, text.stdout + text.stderr
+    lines = text.stdout.splitlines()
+    assert "depth_parameters: 16" in lines and "model.options:" in lines
+    i = lines.index("  model.options.width (int, default 4)")
+    assert lines[i + 1] == "      channels of the only layer"
+    assert "  model.options.head ('a' | 'b', default 'a')" in lines
+    data = json.loads(invoke("info", "model", "tiny", "--json").stdout)
+    assert [o["name"] for o in data["option_fields"]] == ["width", "head"]
+    assert data["option_fields"][0]["default"] == 4 and data["depth_parameters"] == 16
+    # a factory without ``Options``: the parameter counts only
+    plain = invoke("info", "model", "tiny-plain")
+    assert plain.exit_code == 0 and "model.options" not in plain.stdout
+    assert "option_fields" not in json.loads(invoke("info", "model", "tiny-plain", "--json").stdout)
+
+
+@pytest.fixture
+def clash_registry(install_fake_plugin, monkeypatch):
+    install_fake_plugin("dup-plugin", "9.9", "dup_plugin", DUP_PLUGIN)
+    monkeypatch.setattr(plugins_module, "_DEFAULT", None)
+    with pytest.warns(UserWarning, match="dup-plugin 9.9"):
+        get_registry()
+    yield
+    plugins_module._DEFAULT = None
+
+
+def test_a_name_clash_is_shown_and_fails_only_on_use(clash_registry, tmp_path):
+    out = invoke("plugins")
+    assert out.exit_code == 0, out.stderr
+    clash = [line for line in out.stdout.splitlines() if line.startswith("CLASH strategies")]
+    assert len(clash) == 1 and clash[0].startswith("CLASH strategies 'finetune': uncle-bench ")
+    assert "(entry point " in clash[0] and " and dup-plugin 9.9 (entry point 'dup_plugin')" in clash[0]
+    assert "CLASH commands 'import-checkpoint': uncle-bench " in out.stdout
+    data = json.loads(invoke("plugins", "--json").stdout)
+    assert [(c["kind"], c["name"]) for c in data["clashes"]] == [
+        ("strategies", "finetune"), ("commands", "import-checkpoint")]
+    assert [s["distribution"] for s in data["clashes"][0]["sources"]] == ["uncle-bench", "dup-plugin"]
+    ls = invoke("ls", "strategies")
+    assert ls.exit_code == 0 and "finetune" in ls.stdout.splitlines()
+    assert invoke("--help").exit_code == 0
+    missing = invoke("report", "--db", str(tmp_path / "none.sqlite"))
+    assert missing.exit_code == 2 and "does not exist" in missing.stderr
+    run = invoke("run", "--model", "scaffold-unet", "--strategy", "finetune", "--sequence",
+                 "synthetic-nyu_v2-scannet-void", "--preset", "smoke",
+                 "--db", str(tmp_path / "r.sqlite"), "--workdir", str(tmp_path / "w"), "--quiet")
+    assert run.exit_code == 2
+    errors = run.stderr.strip().splitlines()
+    assert len(errors) == 1 and errors[0].startswith("error: strategy name 'finetune'")
+    assert "uncle-bench" in errors[0] and "dup-plugin 9.9" in errors[0]
+    # a clashing plugin command: the other commands and --help work, the name fails on use
+    cli = typer.Typer()
+    cli.command("noop")(lambda: None)
+    add_plugin_commands(cli)
+    assert runner.invoke(cli, ["--help"]).exit_code == 0
+    used = runner.invoke(cli, ["import-checkpoint", "x.pth"])
+    assert used.exit_code == 2 and len(used.stderr.strip().splitlines()) == 1
+    assert "command name 'import-checkpoint'" in used.stderr and "dup-plugin 9.9" in used.stderr

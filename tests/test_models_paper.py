@@ -10,6 +10,7 @@ import torch
 from scipy.interpolate import LinearNDInterpolator
 
 from helpers import assert_same_outputs
+from uncle_bench.api import Options, OptionsError, get_registry
 from uncle_bench.interfaces import Batch, DatasetAdapter, EvalProtocol, EvalSample, TrainSample
 from uncle_bench.ops.losses import unsupervised_loss
 from uncle_bench.ops.scaffold import linear_interpolate
@@ -17,7 +18,6 @@ from uncle_bench.plugins import load_registry
 from uncle_bench_plugins.models import build_fusionnet, build_kbnet, build_voiced
 from uncle_bench_plugins.models.fusionnet import ScaffNetInitWarning, local_scale_match
 from uncle_bench_plugins.models.scaffnet import ScaffNet, load_scaffnet_weights, pretrain_scaffnet
-from uncle_bench_plugins.models.settings import OptionsError
 
 BUILDERS = {"voiced": build_voiced, "fusionnet": build_fusionnet, "kbnet": build_kbnet}
 
@@ -127,12 +127,22 @@ def test_describe_reports_configuration():
 
 @pytest.mark.parametrize("name", sorted(BUILDERS))
 def test_unknown_option_names_model_and_key(name):
-    with pytest.raises(OptionsError, match=rf"model '{name}'.*unknown option 'bogus_key'"):
+    header = rf"model '{name}': invalid model\.options:\n"
+    with pytest.raises(OptionsError, match=header + r"  model\.options\.bogus_key: Extra inputs"):
         build(name, bogus_key=1)
-    with pytest.raises(OptionsError, match=rf"model '{name}'.*'min_depth'"):
+    with pytest.raises(OptionsError, match=header + r"  model\.options\.min_depth: .*greater than 0"):
         build(name, min_depth=-1.0)
-    with pytest.raises(OptionsError, match=name):
+    with pytest.raises(OptionsError, match=header + r"  model\.options: .*min_depth 5\.0 must be <"):
         build(name, min_depth=5.0, max_depth=2.0)
+
+
+@pytest.mark.parametrize("name", [*sorted(BUILDERS), "scaffold-unet"])
+def test_factories_declare_their_options(name):
+    factory = get_registry().model(name)
+    assert issubclass(factory.Options, Options)
+    assert {"min_depth", "max_depth"} <= {f["name"] for f in factory.Options.describe()}
+    with pytest.raises(OptionsError, match=rf"model '{name}'.*\n  model\.options\.bogus_key: "):
+        factory("indoor", bogus_key=1)  # the factory validates too, the same way
 
 
 @pytest.mark.parametrize("name", sorted(BUILDERS))

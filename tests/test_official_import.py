@@ -10,6 +10,7 @@ independent path that does not use the name mapping).
 
 from __future__ import annotations
 
+import ast
 import json
 import warnings
 from pathlib import Path
@@ -18,17 +19,16 @@ import pytest
 import torch
 
 from helpers import assert_same_outputs
-from uncle_bench_plugins.models import build_fusionnet, build_kbnet, build_voiced
+from uncle_bench.api import get_registry
+from uncle_bench_plugins.models import build_fusionnet, build_kbnet, build_voiced, official_import
 from uncle_bench_plugins.models.fusionnet import ScaffNetInitWarning
 from uncle_bench_plugins.models.official_import import (
-    DEPTH_FILE_KEYS,
-    POSE_FILE_KEYS,
     OfficialCheckpointError,
-    _submodule,
-    _target,
     export_official_checkpoint,
     import_official_checkpoint,
+    official_layout,
     official_state_dict,
+    submodule,
 )
 from uncle_bench_plugins.models.scaffnet import ScaffNet, load_scaffnet_weights
 
@@ -90,18 +90,18 @@ def build(name, setting):
         return BUILDERS[name](setting)
 
 
-def load_positionally(model, name, depth, pose):
+def load_positionally(model, depth, pose):
     """Assign the official tensors by position (file order) within each sub-network."""
-    groups = [(DEPTH_FILE_KEYS[name], depth), (POSE_FILE_KEYS[name], pose)]
-    for keys, payload in groups:
-        for file_key, attr, component in keys:
-            target = _target(model, attr, component)
+    layout = official_layout(model)
+    for parts, payload in [(layout.depth, depth), (layout.pose, pose)]:
+        for part in parts:
+            target = part.module(model)
             ours = target.state_dict()
-            theirs = list(payload[file_key].values())
-            assert len(ours) == len(theirs), file_key
+            theirs = list(payload[part.file_key].values())
+            assert len(ours) == len(theirs), part.file_key
             mapped = {}
             for (key, tensor), value in zip(ours.items(), theirs):
-                assert tuple(tensor.shape) == tuple(value.shape), (file_key, key)
+                assert tuple(tensor.shape) == tuple(value.shape), (part.file_key, key)
                 mapped[key] = value
             target.load_state_dict(mapped)
 
@@ -121,15 +121,17 @@ def inputs(h=48, w=64, n=2, far=7.0):
 @pytest.mark.parametrize("name,setting", CASES)
 def test_name_mapping_reproduces_official_layout(name, setting):
     model = build(name, setting)
-    for layouts, keys in (
-        (depth_layout(name, setting), DEPTH_FILE_KEYS[name]),
-        (pose_layout(name), POSE_FILE_KEYS[name]),
+    layout = official_layout(model)
+    assert layout.optimizer_key == OPTIMIZER_KEY[name]
+    for layouts, parts in (
+        (depth_layout(name, setting), layout.depth),
+        (pose_layout(name), layout.pose),
     ):
-        assert sorted(layouts) == sorted(k for k, _, _ in keys)
-        for file_key, attr, component in keys:
-            ours = official_state_dict(_target(model, attr, component), component)
-            expected = [(k, list(s)) for k, s in layouts[file_key]]
-            assert [(k, list(v.shape)) for k, v in ours.items()] == expected, file_key
+        assert sorted(layouts) == sorted(part.file_key for part in parts)
+        for part in parts:
+            ours = official_state_dict(part.module(model), part.rules)
+            expected = [(k, list(s)) for k, s in layouts[part.file_key]]
+            assert [(k, list(v.shape)) for k, v in ours.items()] == expected, part.file_key
 
 
 @pytest.mark.parametrize("name,setting", CASES)
@@ -139,7 +141,7 @@ def test_import_equals_positional_load(name, setting, tmp_path):
     assert not imported.training
     assert imported.import_info["train_step"] == 5000
     direct = build(name, setting)
-    load_positionally(direct, name, depth, pose)
+    load_positionally(direct, depth, pose)
     direct.eval()
     image, sparse, validity, k = inputs(far=7.0 if setting == "indoor" else 60.0)
     other = torch.rand_like(image)
@@ -165,7 +167,7 @@ def test_fusionnet_import_carries_the_scaffnet_prior(tmp_path):
     with torch.no_grad():
         assert torch.equal(standalone(sparse), model.prior_net(sparse))
     assert torch.equal(
-        _submodule(model, "prior_net.encoder").stage1[0].bn.running_var,
+        submodule(model, "prior_net.encoder").stage1[0].bn.running_var,
         depth["scaffnet_encoder_state_dict"]["conv1.batch_norm.running_var"],
     )
 
@@ -239,3 +241,19 @@ def test_data_parallel_prefix_is_accepted(tmp_path):
     prefixed = import_official_checkpoint("kbnet", [depth_path, pose_path], "outdoor")
     for a, b in zip(reference.state_dict().values(), prefixed.state_dict().values()):
         assert torch.equal(a, b)
+
+
+def test_a_model_without_an_official_layout_is_named(tmp_path):
+    depth_path, _, _, _ = write_official(tmp_path, "voiced", "indoor")
+    with pytest.raises(ValueError, match="model 'scaffold-unet' has no official checkpoint layout"):
+        import_official_checkpoint("scaffold-unet", depth_path, "indoor")
+    model = get_registry().model("scaffold-unet")("indoor")
+    with pytest.raises(ValueError, match="model 'scaffold-unet' has no official checkpoint layout"):
+        export_official_checkpoint(model, tmp_path / "d.pth")
+
+
+def test_the_generic_module_imports_no_model():
+    """The name rules and layouts live with the models; official_import knows none of them."""
+    tree = ast.parse(Path(official_import.__file__).read_text())
+    relative = [n for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.level > 0]
+    assert relative == []

@@ -24,8 +24,9 @@ from typing import ClassVar
 
 import numpy as np
 import torch
+from pydantic import Field, StrictInt
 
-from uncle_bench.api import DatasetAdapter, EvalProtocol, EvalSample, TrainSample
+from uncle_bench.api import DatasetAdapter, EvalProtocol, EvalSample, Options, TrainSample
 from uncle_bench.api.io import read_image, read_intrinsics
 from uncle_bench.api.io import read_sparse_depth as read_depth
 
@@ -46,10 +47,25 @@ def _image_tensor(rgb: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))).float()
 
 
+class FileListOptions(Options):
+    """Options of a real dataset read from UnCLe file lists (``data.datasets.NAME.options``)."""
+
+    train_image: str | None = Field(None, description="file list of the training triplet images")
+    train_sparse_depth: str | None = Field(None, description="file list of the training sparse depth maps")
+    train_intrinsics: str | None = Field(None, description="file list of the training intrinsics")
+    eval_image: str | None = Field(None, description="file list of the evaluation images")
+    eval_sparse_depth: str | None = Field(None, description="file list of the evaluation sparse depth maps")
+    eval_intrinsics: str | None = Field(None, description="file list of the evaluation intrinsics")
+    eval_ground_truth: str | None = Field(None, description="file list of the evaluation ground truth")
+    max_train: StrictInt | None = Field(None, ge=1, description="use only the first N training entries")
+    max_eval: StrictInt | None = Field(None, ge=1, description="use only the first N evaluation entries")
+
+
 class FileListAdapter(DatasetAdapter):
     """Base class: a subclass sets ``name``, ``setting``, ``protocol``, ``train_crop`` and the list
-    ``candidates`` (per role, paths relative to ``root``)."""
+    ``candidates`` (per role, paths relative to ``root``). Options: :class:`FileListOptions`."""
 
+    Options = FileListOptions
     candidates: ClassVar[dict[str, list[str]]] = {}
 
     def __init__(self, root=None, options=None):

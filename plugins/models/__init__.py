@@ -1,7 +1,9 @@
 """Built-in models: the paper's VOICED, FusionNet and KBNet, and the CPU-sized scaffold-unet.
 
 Each factory is called as ``factory(setting, **options)``; ``setting`` (``"indoor"`` or
-``"outdoor"``) picks the configuration (:mod:`.settings`), options are validated per model.
+``"outdoor"``) picks the configuration (:mod:`.settings`); the options are validated by the
+pydantic class the factory declares as its ``Options`` attribute (an ``uncle_bench.api.Options``).
+Official checkpoints: :mod:`.official_import`, with each model's ``official_layout``.
 """
 
 from uncle_bench.api import hookimpl

@@ -5,22 +5,25 @@
   gives ``d_min / (1 + d_min / d_max)``, slightly *below* ``d_min`` (0.0988 m for 0.1/8, 1.478 m
   for 1.5/100). We keep that official behaviour (no clamp), so an imported checkpoint computes the
   same function; :attr:`PaperModel.prediction_range` reports the exact bounds.
-* A small pose cache: the loss (:func:`uncle_bench.losses.unsupervised_loss`) calls
+* A small pose cache: the loss (:func:`uncle_bench.api.ops.unsupervised_loss`) calls
   ``forward_pose(I_t, I_tau)`` before ``extra_losses(batch, depth)``; VOICED's pose-consistency
   and FusionNet's prior-depth terms reuse those poses (matched by tensor identity) instead of
   running the pose network again, as the official code does. Only the last few calls made with
   gradients in training mode are kept, and the cache is cleared by ``extra_losses``.
+* Official checkpoints: a subclass declares its file layout as :attr:`PaperModel.official_layout`
+  (read by :mod:`.official_import`) and may override :meth:`PaperModel.after_official_import`.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 
 from uncle_bench.api import DepthModel
 
 from .layers import count_parameters
+from .official_import import OfficialLayout
 
 __all__ = ["inverse_depth_to_depth", "PaperModel"]
 
@@ -37,6 +40,8 @@ class PaperModel(DepthModel):
 
     official_parameters: dict[str, int] = {}
     uses_pose_cache = True  # extra_losses reuses the loss's poses
+    #: the official checkpoint files of this model (read by :mod:`.official_import`)
+    official_layout: ClassVar[OfficialLayout | None] = None
 
     def __init__(self, setting, min_depth, max_depth):
         super().__init__(setting, min_depth, max_depth)
@@ -76,6 +81,12 @@ class PaperModel(DepthModel):
         state = self.__dict__.copy()
         state["_pose_cache"] = []
         return state
+
+    # -- official checkpoints -----------------------------------------------------------------
+
+    def after_official_import(self, info: dict[str, Any]) -> None:
+        """Called by :func:`.official_import.import_official_checkpoint` once the official files
+        (``info``: ``depth_checkpoint``, ``train_step``, ``pose_checkpoint``) are loaded."""
 
     # -- info ---------------------------------------------------------------------------------
 

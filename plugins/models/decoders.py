@@ -9,6 +9,13 @@
 
 ``skip_channels`` and ``filters`` are listed deepest block first; ``forward`` takes the skips in
 encoder order (highest resolution first), as the encoders return them.
+
+Official names (the official decoders number their blocks down, ``deconv4`` ... ``deconv0``):
+``blocks.{4-k}.up.*`` -> ``deconv{k}.deconv.conv.*``, ``blocks.{4-k}.fuse.*`` ->
+``deconv{k}.conv.*``, ``head.*`` -> ``output1.*`` (VOICED) or ``output0.*`` (multi-scale):
+:data:`VOICED_DECODER_OFFICIAL_RULES`, :data:`MULTISCALE_DECODER_OFFICIAL_RULES` (VOICED
+``decoder``, FusionNet ``fusionnet_decoder``, KBNet ``decoder``, ScaffNet
+``scaffnet_decoder_depth``).
 """
 
 from __future__ import annotations
@@ -20,8 +27,25 @@ import torch.nn.functional as F
 from torch import nn
 
 from .layers import Activation, ConvBlock, UpBlock
+from .official_import import Rule
 
-__all__ = ["VOICEDDecoder", "MultiScaleDecoder"]
+__all__ = [
+    "VOICEDDecoder",
+    "MultiScaleDecoder",
+    "VOICED_DECODER_OFFICIAL_RULES",
+    "MULTISCALE_DECODER_OFFICIAL_RULES",
+]
+
+_UP_BLOCK_OFFICIAL_RULES = (
+    Rule(r"^blocks\.(\d)\.up\.(.*)$", lambda m: f"deconv{4 - int(m[1])}.deconv.conv.{m[2]}"),
+    Rule(r"^blocks\.(\d)\.fuse\.(.*)$", lambda m: f"deconv{4 - int(m[1])}.conv.{m[2]}"),
+)
+#: our :class:`VOICEDDecoder` tensor names -> the official VOICED decoder's
+VOICED_DECODER_OFFICIAL_RULES = _UP_BLOCK_OFFICIAL_RULES + (Rule(r"^head\.(.*)$", r"output1.\1"),)
+#: our :class:`MultiScaleDecoder` tensor names -> the official multi-scale decoder's
+MULTISCALE_DECODER_OFFICIAL_RULES = _UP_BLOCK_OFFICIAL_RULES + (
+    Rule(r"^head\.(.*)$", r"output0.\1"),
+)
 
 
 class VOICEDDecoder(nn.Module):

@@ -14,7 +14,7 @@
    ``d = clamp(alpha · prior' + beta, d_min, d_max)``.
 
 Trainable depth network 6,751,088 parameters (+ 2,870,960 frozen ScaffNet). Pose network:
-``posenet`` encoder, axis-angle, ReLU (:class:`uncle_bench.pose.PoseNet`, 1,587,776).
+``posenet`` encoder, axis-angle, ReLU (:class:`uncle_bench.api.ops.PoseNet`, 1,587,776).
 
 ``extra_losses`` adds the prior-depth term (``w_prior_depth`` 0.1): where warping ``I_{t-1}`` with
 the (raw, unscaled) prior gives a photometric error no larger than warping it with the
@@ -26,6 +26,13 @@ ScaffNet weights: ``scaffnet_checkpoint=PATH`` (a :func:`.scaffnet.pretrain_scaf
 official ScaffNet/FusionNet checkpoint). Without one ScaffNet keeps its initialisation, seeded
 with ``scaffnet_seed`` (default 0) independently of the global RNG, and a warning says so. The
 ScaffNet weights are part of the model's state dict, so a saved FusionNet restores its prior.
+
+Official checkpoint (:attr:`FusionNetModel.official_layout`): the depth file holds
+``train_step``, ``fusionnet_optimizer_state_dict``, the frozen prior
+(:data:`.scaffnet.SCAFFNET_OFFICIAL_PARTS`), ``fusionnet_encoder_image_state_dict``,
+``fusionnet_encoder_depth_state_dict`` (VGG8, :mod:`.vgg`) and ``fusionnet_decoder_state_dict``
+(:mod:`.decoders`); the pose file the ``posenet`` (:mod:`.posenet`). An imported FusionNet takes
+its prior from the file, so the untrained-ScaffNet warning is not given.
 """
 
 from __future__ import annotations
@@ -41,17 +48,20 @@ from uncle_bench.api import Batch
 from uncle_bench.api.ops import PoseNet, color_loss, remove_outliers, warp
 
 from .base import PaperModel
-from .decoders import MultiScaleDecoder
+from .decoders import MULTISCALE_DECODER_OFFICIAL_RULES, MultiScaleDecoder
 from .layers import count_parameters, max_pool_same
+from .official_import import OfficialLayout, OfficialPart
+from .posenet import POSENET_OFFICIAL_PARTS
 from .scaffnet import (
     SCAFFNET_DECODER_FILTERS,
     SCAFFNET_ENCODER_FILTERS,
+    SCAFFNET_OFFICIAL_PARTS,
     SPP_POOL_SIZES,
     ScaffNet,
     load_scaffnet_weights,
 )
 from .settings import DEPTH_FILTERS, IMAGE_FILTERS, ModelOptions, parse_options, setting_config
-from .vgg import VGGEncoder
+from .vgg import VGG_OFFICIAL_RULES, VGGEncoder
 
 __all__ = [
     "FusionNetOptions",
@@ -75,8 +85,10 @@ class ScaffNetInitWarning(UserWarning):
 class FusionNetOptions(ModelOptions):
     scaffnet_checkpoint: str | None = Field(default=None, description="ScaffNet weights file")
     scaffnet_seed: int = Field(default=0, description="seed of ScaffNet's initialisation")
-    scaffnet_min_depth: float | None = Field(default=None, gt=0)
-    scaffnet_max_depth: float | None = Field(default=None, gt=0)
+    scaffnet_min_depth: float | None = Field(
+        default=None, gt=0, description="override the setting's ScaffNet d_min (m)")
+    scaffnet_max_depth: float | None = Field(
+        default=None, gt=0, description="override the setting's ScaffNet d_max (m)")
     w_prior_depth: float = Field(default=0.1, ge=0, description="weight of the prior-depth term")
     threshold_prior_depth: float = Field(
         default=0.3, ge=0, description="prior term active while colour loss (t-1) < this"
@@ -126,6 +138,25 @@ class FusionNetNet(nn.Module):
 class FusionNetModel(PaperModel):
     name = "fusionnet"
     official_parameters = {"depth": 6_751_088, "frozen_scaffnet": 2_870_960, "pose": 1_587_776}
+    official_layout = OfficialLayout(
+        depth=(
+            *(part.under("prior_net") for part in SCAFFNET_OFFICIAL_PARTS),
+            OfficialPart(
+                "fusionnet_encoder_image_state_dict", "depth_net.encoder_image", VGG_OFFICIAL_RULES
+            ),
+            OfficialPart(
+                "fusionnet_encoder_depth_state_dict", "depth_net.encoder_depth", VGG_OFFICIAL_RULES
+            ),
+            OfficialPart(
+                "fusionnet_decoder_state_dict",
+                "depth_net.decoder",
+                MULTISCALE_DECODER_OFFICIAL_RULES,
+            ),
+        ),
+        pose=tuple(part.under("pose_net") for part in POSENET_OFFICIAL_PARTS),
+        optimizer_key="fusionnet_optimizer_state_dict",
+        superseded_warnings=(ScaffNetInitWarning,),  # the file holds the ScaffNet prior
+    )
 
     def __init__(self, setting: str, options: FusionNetOptions | None = None):
         options = options or FusionNetOptions()
@@ -169,6 +200,9 @@ class FusionNetModel(PaperModel):
         super().train(mode)
         self.prior_net.eval()  # frozen: BatchNorm keeps its running statistics
         return self
+
+    def after_official_import(self, info: dict[str, Any]) -> None:
+        self.scaffnet_source = f"{info['depth_checkpoint']} (official FusionNet checkpoint)"
 
     def restore(self, path: str) -> dict[str, Any]:
         extra = super().restore(path)
@@ -263,3 +297,6 @@ class FusionNetModel(PaperModel):
 def build_fusionnet(setting: str, **options: Any) -> FusionNetModel:
     """Factory ``fusionnet``: ``build_fusionnet(setting, **options)`` (:class:`FusionNetOptions`)."""
     return FusionNetModel(setting, parse_options("fusionnet", FusionNetOptions, options))
+
+
+build_fusionnet.Options = FusionNetOptions

@@ -30,6 +30,16 @@ to scale ``K`` to each level's resolution, but its body reads the enclosing scop
 Every official checkpoint was trained that way, so the default ``"official"`` reproduces it;
 ``"exact"`` scales ``K`` by each level's true size ratio (``(w_l/w_0, h_l/h_0)`` on fx, cx and
 fy, cy), which is what the paper describes.
+
+Official checkpoint (:attr:`KBNetModel.official_layout`): the depth file holds ``train_step``,
+``optimizer_state_dict``, ``sparse_to_dense_pool_state_dict`` (our ``mix.{i}.*`` ->
+``pool_convs.{i}.*``, ``fuse.*`` -> ``conv.*``), ``encoder_state_dict`` (``stem_image``/
+``stem_depth`` -> ``conv0_image``/``conv0_depth``; ``kb.{n-1}.image_conv.0``, ``.depth_conv.0``,
+``.proj``, ``.fuse_conv`` -> ``calibrated_backprojection{n}.conv_image.conv_block.0``,
+``.conv_depth.conv_block.0``, ``.proj_depth``, ``.conv_fused``; ``last_image.0``/``last_depth.0``
+-> ``conv5_image.conv_block.0``/``conv5_depth.conv_block.0``) and ``decoder_state_dict``
+(:mod:`.decoders`); the pose file the ResNet-18 pose net (:mod:`.posenet_resnet`). A checkpoint
+of the other setting fails on the pool count, and the error says so.
 """
 
 from __future__ import annotations
@@ -43,9 +53,10 @@ from torch import nn
 from uncle_bench.api.ops import remove_outliers
 
 from .base import PaperModel, inverse_depth_to_depth
-from .decoders import MultiScaleDecoder
+from .decoders import MULTISCALE_DECODER_OFFICIAL_RULES, MultiScaleDecoder
 from .layers import ConvBlock, conv_stack, count_parameters, max_pool_same
-from .posenet_resnet import ResNetPoseNet
+from .official_import import OfficialLayout, OfficialPart, Rule
+from .posenet_resnet import RESNET_POSE_OFFICIAL_PARTS, ResNetPoseNet
 from .settings import DEPTH_FILTERS, IMAGE_FILTERS, ModelOptions, parse_options, setting_config
 
 __all__ = [
@@ -56,6 +67,8 @@ __all__ = [
     "KBNetNet",
     "KBNetModel",
     "build_kbnet",
+    "SPARSE_TO_DENSE_POOL_OFFICIAL_RULES",
+    "KBNET_ENCODER_OFFICIAL_RULES",
 ]
 
 DECODER_FILTERS = (256, 128, 128, 64, 12)
@@ -261,9 +274,65 @@ class KBNetNet(nn.Module):
         return inverse_depth_to_depth(s, self.min_depth, self.max_depth)
 
 
+# ------------------------------------------------------------------------------------------------
+# official checkpoints
+# ------------------------------------------------------------------------------------------------
+
+#: our :class:`SparseToDensePool` tensor names -> the official sparse-to-dense pool's
+SPARSE_TO_DENSE_POOL_OFFICIAL_RULES = (
+    Rule(r"^mix\.(\d+)\.(.*)$", r"pool_convs.\1.\2"),
+    Rule(r"^fuse\.(.*)$", r"conv.\1"),
+)
+_KB_PARTS = {
+    "image_conv.0": "conv_image.conv_block.0",
+    "depth_conv.0": "conv_depth.conv_block.0",
+    "proj": "proj_depth",
+    "fuse_conv": "conv_fused",
+}
+#: our :class:`KBNetEncoder` tensor names -> the official KBNet encoder's
+KBNET_ENCODER_OFFICIAL_RULES = (
+    Rule(r"^stem_image\.(.*)$", r"conv0_image.\1"),
+    Rule(r"^stem_depth\.(.*)$", r"conv0_depth.\1"),
+    Rule(
+        r"^kb\.(\d)\.(image_conv\.0|depth_conv\.0|proj|fuse_conv)\.(.*)$",
+        lambda m: f"calibrated_backprojection{int(m[1]) + 1}.{_KB_PARTS[m[2]]}.{m[3]}",
+    ),
+    Rule(r"^last_image\.0\.(.*)$", r"conv5_image.conv_block.0.\1"),
+    Rule(r"^last_depth\.0\.(.*)$", r"conv5_depth.conv_block.0.\1"),
+)
+
+
+def _pool_count_hint(model: nn.Module, name: str, got: tuple, expected: tuple) -> str:
+    """A first pool conv with another input count: a checkpoint of the other setting."""
+    if not name.startswith("pool_convs.0."):
+        return ""
+    setting = model.setting
+    other = "outdoor" if setting == "indoor" else "indoor"
+    return (
+        f"; the checkpoint has {got[1]} sparse-to-dense pools, the {setting} "
+        f"KBNet {expected[1]}: it is probably an {other} checkpoint (use --setting {other})"
+    )
+
+
 class KBNetModel(PaperModel):
     name = "kbnet"
     uses_pose_cache = False  # no extra loss terms
+    official_layout = OfficialLayout(
+        depth=(
+            OfficialPart(
+                "sparse_to_dense_pool_state_dict",
+                "depth_net.sparse_to_dense_pool",
+                SPARSE_TO_DENSE_POOL_OFFICIAL_RULES,
+            ),
+            OfficialPart("encoder_state_dict", "depth_net.encoder", KBNET_ENCODER_OFFICIAL_RULES),
+            OfficialPart(
+                "decoder_state_dict", "depth_net.decoder", MULTISCALE_DECODER_OFFICIAL_RULES
+            ),
+        ),
+        pose=tuple(part.under("pose_net") for part in RESNET_POSE_OFFICIAL_PARTS),
+        optimizer_key="optimizer_state_dict",
+        shape_hint=_pool_count_hint,
+    )
 
     def __init__(self, setting: str, options: KBNetOptions | None = None):
         options = options or KBNetOptions()
@@ -320,3 +389,6 @@ class KBNetModel(PaperModel):
 def build_kbnet(setting: str, **options: Any) -> KBNetModel:
     """Factory ``kbnet``: ``build_kbnet(setting, **options)`` (options: :class:`KBNetOptions`)."""
     return KBNetModel(setting, parse_options("kbnet", KBNetOptions, options))
+
+
+build_kbnet.Options = KBNetOptions

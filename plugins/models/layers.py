@@ -11,7 +11,8 @@ Conventions of the official networks, reproduced here:
   size, or 2x), apply a 3x3 convolution, concatenate the skip and apply another 3x3 convolution.
 
 Module names (``conv``, ``bn``; ``up``/``fuse`` in a decoder block) are ours; the mapping from the
-official names is in :mod:`uncle_bench_plugins.models.official_import`.
+official names is next to each network (``*_OFFICIAL_RULES``, applied by
+:mod:`uncle_bench_plugins.models.official_import`).
 """
 
 from __future__ import annotations

@@ -1,81 +1,68 @@
 """Import checkpoints written by the official code (alexklwong/continual-depth-completion and
-alexklwong/calibrated-backprojection-network) into the uncle-bench models.
+alexklwong/calibrated-backprojection-network) into the uncle-bench models, and export them back.
 
-File layouts (a ``torch.save`` dict per file; depth and pose networks are separate files):
+This module is the generic machinery; it knows no model. Each network owns the rules that name
+its tensors the official way, next to its definition (as timm model files carry their
+``checkpoint_filter_fn``), and each importable model declares its official file layout as the
+class attribute ``official_layout`` (an :class:`OfficialLayout`) of its ``DepthModel`` class:
 
-=============  ==================================================================================
-file           keys
-=============  ==================================================================================
-VOICED depth   ``train_step``, ``optimizer_state_dict``, ``encoder_image_state_dict``,
-               ``encoder_depth_state_dict``, ``decoder_state_dict``
-FusionNet      ``train_step``, ``fusionnet_optimizer_state_dict``,
-depth          ``fusionnet_encoder_image_state_dict``, ``fusionnet_encoder_depth_state_dict``,
-               ``fusionnet_decoder_state_dict``, and the frozen prior ``scaffnet_encoder_state_dict``,
-               ``scaffnet_decoder_depth_state_dict``, ``spatial_pyramid_pool_state_dict``
-ScaffNet       ``train_step``, ``scaffnet_optimizer_state_dict``, ``scaffnet_encoder_state_dict``,
-               ``scaffnet_decoder_depth_state_dict``, ``spatial_pyramid_pool_state_dict``
-KBNet depth    ``train_step``, ``optimizer_state_dict``, ``sparse_to_dense_pool_state_dict``,
-               ``encoder_state_dict``, ``decoder_state_dict``
-pose (all)     ``train_step``, ``optimizer_state_dict``, ``encoder_state_dict``, ``decoder_state_dict``
-=============  ==================================================================================
+====================  ========================================================================
+mapping               where
+====================  ========================================================================
+VGG encoders          :data:`.vgg.VGG_OFFICIAL_RULES`
+decoders              :data:`.decoders.VOICED_DECODER_OFFICIAL_RULES`,
+                      :data:`.decoders.MULTISCALE_DECODER_OFFICIAL_RULES`
+ScaffNet              :data:`.scaffnet.SPP_OFFICIAL_RULES`,
+                      :data:`.scaffnet.SCAFFNET_OFFICIAL_PARTS` (its three dicts)
+KBNet                 :data:`.kbnet.SPARSE_TO_DENSE_POOL_OFFICIAL_RULES`,
+                      :data:`.kbnet.KBNET_ENCODER_OFFICIAL_RULES`
+``posenet`` pose net  :data:`.posenet.POSENET_OFFICIAL_PARTS`
+ResNet-18 pose net    :data:`.posenet_resnet.RESNET_POSE_OFFICIAL_PARTS`
+file layouts          ``VOICEDModel``, ``FusionNetModel``, ``KBNetModel``: ``.official_layout``
+====================  ========================================================================
 
-Name mapping (official -> ours). Every official ``Conv2d`` wrapper holds ``conv`` (the
-``nn.Conv2d``) and ``batch_norm``; ours hold ``conv`` and ``bn``, so ``.batch_norm.`` becomes
-``.bn.`` everywhere. Then, per sub-network (``{i}``/``{j}``/``{k}`` are indices):
+Official files are ``torch.save`` dicts, one per network (depth and pose are separate files):
+``train_step``, an optimizer state and one ``<module>_state_dict`` per sub-network.
 
-* VGG encoders (VOICED ``encoder_image``/``encoder_depth``, FusionNet
-  ``fusionnet_encoder_*``, ScaffNet ``scaffnet_encoder``):
-  ``conv1.*`` -> ``stage1.0.*``; ``conv{i}.conv_block.{j}.*`` -> ``stage{i}.{j}.*``.
-* Decoders (VOICED ``decoder``, FusionNet ``fusionnet_decoder``, KBNet ``decoder``, ScaffNet
-  ``scaffnet_decoder_depth``): ``deconv{k}.deconv.conv.*`` -> ``blocks.{4-k}.up.*``;
-  ``deconv{k}.conv.*`` -> ``blocks.{4-k}.fuse.*``; ``output0.*`` / ``output1.*`` -> ``head.*``.
-* ScaffNet spatial pyramid pool: ``convs.{i}.*`` -> ``mix.{i}.*``.
-* KBNet sparse-to-dense pool: ``pool_convs.{i}.*`` -> ``mix.{i}.*``; ``conv.*`` -> ``fuse.*``.
-* KBNet encoder: ``conv0_image.*`` -> ``stem_image.*``; ``conv0_depth.*`` -> ``stem_depth.*``;
-  ``calibrated_backprojection{n}.conv_image.conv_block.0.*`` -> ``kb.{n-1}.image_conv.0.*``;
-  ``...conv_depth.conv_block.0.*`` -> ``kb.{n-1}.depth_conv.0.*``; ``...proj_depth.*`` ->
-  ``kb.{n-1}.proj.*``; ``...conv_fused.*`` -> ``kb.{n-1}.fuse_conv.*``;
-  ``conv5_image.conv_block.0.*`` -> ``last_image.0.*``; ``conv5_depth.conv_block.0.*`` ->
-  ``last_depth.0.*``.
-* ``posenet`` pose network (:class:`uncle_bench.pose.PoseNet`, a flat ``Sequential`` of
-  conv, BN, activation): encoder ``conv{i}.conv.weight`` -> ``encoder.{3(i-1)}.weight``,
-  ``conv{i}.batch_norm.*`` -> ``encoder.{3(i-1)+1}.*``; decoder ``conv.conv.weight`` ->
-  ``decoder.weight``.
-* ResNet-18 pose network (:class:`.posenet_resnet.ResNetPoseNet`): encoder ``conv1.*`` ->
-  ``stem.*``; ``blocks{s}.{b}.conv1/conv2.*`` -> ``stages.{s-2}.{b}.conv1/conv2.*``;
-  ``blocks{s}.{b}.projection.*`` -> ``stages.{s-2}.{b}.shortcut.*``; decoder ``conv.{i}.*`` ->
-  ``head.{i}.*``.
+Rules (:class:`Rule`) map OUR tensor names to the OFFICIAL ones; one direction is enough, since
+both loading and exporting enumerate our module's state dict. The first rule whose pattern matches
+wins; then, because every official ``Conv2d`` wrapper holds ``conv`` and ``batch_norm`` where ours
+(:class:`.layers.ConvBlock`) hold ``conv`` and ``bn``, a ``.bn.`` segment becomes ``.batch_norm.``.
 
 Loading checks every tensor: the first one that is missing, mis-shaped or unexpected raises
 :class:`OfficialCheckpointError` naming the file, the dict key and the official tensor name (a
-KBNet pool-size mismatch also says the checkpoint is probably for the other setting). A
+layout's ``shape_hint`` may add a likely cause, e.g. KBNet's pool count for the other setting). A
 ``module.`` prefix (``DataParallel``) is stripped. Images: the official models divide [0, 255]
 images by 255 internally; ours take [0, 1] images, so an imported model computes the same
 function on ``image / 255``.
-
-:func:`export_official_checkpoint` writes the reverse (our model -> official files).
 """
 
 from __future__ import annotations
 
 import re
 import warnings
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
 import torch
 from torch import nn
 
-from uncle_bench.api import DepthModel
+from uncle_bench.api import DepthModel, UnknownNameError, get_registry
 
 __all__ = [
     "OfficialCheckpointError",
-    "DEPTH_FILE_KEYS",
-    "POSE_FILE_KEYS",
+    "Rule",
     "official_name",
     "official_state_dict",
+    "OfficialPart",
+    "OfficialLayout",
+    "ShapeHint",
+    "submodule",
+    "official_layout",
     "load_official_module",
-    "load_official_scaffnet",
+    "load_official_parts",
+    "read_official_file",
     "import_official_checkpoint",
     "export_official_checkpoint",
 ]
@@ -85,91 +72,127 @@ class OfficialCheckpointError(ValueError):
     """An official checkpoint does not fit the model (first bad tensor named)."""
 
 
-Rule = tuple[str, Callable[[re.Match], str] | str]
+# ------------------------------------------------------------------------------------------------
+# the rule engine
+# ------------------------------------------------------------------------------------------------
 
 
-def _conv(name: str) -> str:
-    """Our ``.bn.`` -> official ``.batch_norm.`` (applied last)."""
+class Rule(NamedTuple):
+    """``(pattern, replacement)``: a regex on OUR tensor name and the OFFICIAL name, as an
+    ``re`` template (``r"conv\\1.\\2"``) or a function of the match."""
+
+    pattern: str
+    replacement: str | Callable[[re.Match[str]], str]
+
+
+def _batch_norm_name(name: str) -> str:
+    """Our ``ConvBlock``'s ``.bn.`` -> the official wrapper's ``.batch_norm.`` (applied last)."""
     return re.sub(r"(^|\.)bn\.", r"\1batch_norm.", name)
 
 
-# Rules map OUR names to OFFICIAL names (one direction is enough: both sides are enumerated from
-# our module's state dict). Each rule is (regex on our name, replacement); the first match wins.
-_VGG: list[Rule] = [
-    (r"^stage1\.0\.(.*)$", r"conv1.\1"),
-    (r"^stage(\d)\.(\d+)\.(.*)$", r"conv\1.conv_block.\2.\3"),
-]
-_DECODER: list[Rule] = [
-    (r"^blocks\.(\d)\.up\.(.*)$", lambda m: f"deconv{4 - int(m[1])}.deconv.conv.{m[2]}"),
-    (r"^blocks\.(\d)\.fuse\.(.*)$", lambda m: f"deconv{4 - int(m[1])}.conv.{m[2]}"),
-]
-_VOICED_HEAD: list[Rule] = [(r"^head\.(.*)$", r"output1.\1")]
-_MULTISCALE_HEAD: list[Rule] = [(r"^head\.(.*)$", r"output0.\1")]
-_SPP: list[Rule] = [(r"^mix\.(\d+)\.(.*)$", r"convs.\1.\2")]
-_S2D: list[Rule] = [
-    (r"^mix\.(\d+)\.(.*)$", r"pool_convs.\1.\2"),
-    (r"^fuse\.(.*)$", r"conv.\1"),
-]
-_KB_PARTS = {
-    "image_conv.0": "conv_image.conv_block.0",
-    "depth_conv.0": "conv_depth.conv_block.0",
-    "proj": "proj_depth",
-    "fuse_conv": "conv_fused",
-}
-_KBNET_ENCODER: list[Rule] = [
-    (r"^stem_image\.(.*)$", r"conv0_image.\1"),
-    (r"^stem_depth\.(.*)$", r"conv0_depth.\1"),
-    (
-        r"^kb\.(\d)\.(image_conv\.0|depth_conv\.0|proj|fuse_conv)\.(.*)$",
-        lambda m: f"calibrated_backprojection{int(m[1]) + 1}.{_KB_PARTS[m[2]]}.{m[3]}",
-    ),
-    (r"^last_image\.0\.(.*)$", r"conv5_image.conv_block.0.\1"),
-    (r"^last_depth\.0\.(.*)$", r"conv5_depth.conv_block.0.\1"),
-]
-_POSENET_ENCODER: list[Rule] = [
-    (
-        r"^(\d+)\.(.*)$",
-        lambda m: (
-            f"conv{int(m[1]) // 3 + 1}.{'conv' if int(m[1]) % 3 == 0 else 'batch_norm'}.{m[2]}"
-        ),
-    ),
-]
-_POSENET_DECODER: list[Rule] = [(r"^weight$", "conv.conv.weight")]
-_RESNET_ENCODER: list[Rule] = [
-    (r"^stem\.(.*)$", r"conv1.\1"),
-    (
-        r"^stages\.(\d)\.(\d+)\.shortcut\.(.*)$",
-        lambda m: f"blocks{int(m[1]) + 2}.{m[2]}.projection.{m[3]}",
-    ),
-    (
-        r"^stages\.(\d)\.(\d+)\.(conv[12])\.(.*)$",
-        lambda m: f"blocks{int(m[1]) + 2}.{m[2]}.{m[3]}.{m[4]}",
-    ),
-]
-_RESNET_DECODER: list[Rule] = [(r"^head\.(\d)\.(.*)$", r"conv.\1.\2")]
-
-RULES: dict[str, list[Rule]] = {
-    "vgg": _VGG,
-    "voiced_decoder": _DECODER + _VOICED_HEAD,
-    "multiscale_decoder": _DECODER + _MULTISCALE_HEAD,
-    "spatial_pyramid_pool": _SPP,
-    "sparse_to_dense_pool": _S2D,
-    "kbnet_encoder": _KBNET_ENCODER,
-    "posenet_encoder": _POSENET_ENCODER,
-    "posenet_decoder": _POSENET_DECODER,
-    "resnet_encoder": _RESNET_ENCODER,
-    "resnet_decoder": _RESNET_DECODER,
-}
-
-
-def official_name(component: str, ours: str) -> str:
-    """The official tensor name of our tensor ``ours`` in sub-network ``component``."""
-    for pattern, replacement in RULES[component]:
+def official_name(rules: Sequence[Rule], ours: str) -> str:
+    """The official name of our tensor ``ours`` under ``rules`` (the first matching rule)."""
+    for pattern, replacement in rules:
         m = re.match(pattern, ours)
         if m:
             name = replacement(m) if callable(replacement) else m.expand(replacement)
-            return name if component.startswith("posenet") else _conv(name)
-    raise KeyError(f"no official name rule for {component!r} tensor {ours!r}")
+            return _batch_norm_name(name)
+    raise KeyError(f"no official name rule for tensor {ours!r}")
+
+
+def official_state_dict(module: nn.Module, rules: Sequence[Rule]) -> dict[str, torch.Tensor]:
+    """``module``'s state dict under the official names (what :func:`export_official_checkpoint`
+    writes)."""
+    return {official_name(rules, k): v for k, v in module.state_dict().items()}
+
+
+# ------------------------------------------------------------------------------------------------
+# layouts
+# ------------------------------------------------------------------------------------------------
+
+#: ``hint(model, official_name, got_shape, expected_shape) -> text`` appended to a shape error
+ShapeHint = Callable[[nn.Module, str, tuple, tuple], str]
+
+
+def submodule(root: nn.Module, dotted: str) -> nn.Module:
+    """``root.a.b`` for ``"a.b"`` (``root`` itself for ``""``)."""
+    module = root
+    for part in filter(None, dotted.split(".")):
+        module = getattr(module, part)
+    return module
+
+
+class _Subset(nn.Module):
+    """View of a module restricted to the tensors whose names ``keep`` accepts (one network
+    whose tensors the official code splits over two dicts, e.g. a pose encoder and decoder)."""
+
+    def __init__(self, module: nn.Module, keep: Callable[[str], bool]):
+        super().__init__()
+        self._module = [module]  # a list: not registered as a child
+        self._keep = keep
+
+    def state_dict(self, *args, **kwargs):  # type: ignore[override]
+        return {k: v for k, v in self._module[0].state_dict().items() if self._keep(k)}
+
+    def load_state_dict(self, state, strict=True):  # type: ignore[override]
+        return self._module[0].load_state_dict(state, strict=False)
+
+
+@dataclass(frozen=True)
+class OfficialPart:
+    """One ``<module>_state_dict`` of an official file: its dict key, the sub-network of ours it
+    holds (a dotted attribute path from the model, ``""`` for the model itself), the name rules,
+    and optionally which of that sub-network's tensors it holds (default: all)."""
+
+    file_key: str
+    attr: str
+    rules: tuple[Rule, ...]
+    select: Callable[[str], bool] | None = None
+
+    def under(self, prefix: str) -> OfficialPart:
+        """The same part for a model that holds this one's root at ``prefix``."""
+        return replace(self, attr=".".join(p for p in (prefix, self.attr) if p))
+
+    def module(self, model: nn.Module) -> nn.Module:
+        """The (view of the) sub-network of ``model`` this part loads into and exports from."""
+        module = submodule(model, self.attr)
+        return module if self.select is None else _Subset(module, self.select)
+
+
+@dataclass(frozen=True)
+class OfficialLayout:
+    """The official files of a model: the depth file's parts and optimizer key, the pose file's
+    parts and optimizer key.
+
+    :param shape_hint: adds a likely cause to a shape mismatch (:data:`ShapeHint`).
+    :param superseded_warnings: warning categories the model's factory emits that the official
+        file makes moot (FusionNet's untrained-ScaffNet warning: the file holds the prior);
+        :func:`import_official_checkpoint` drops them while building the model.
+    """
+
+    depth: tuple[OfficialPart, ...]
+    pose: tuple[OfficialPart, ...]
+    optimizer_key: str = "optimizer_state_dict"
+    pose_optimizer_key: str = "optimizer_state_dict"
+    shape_hint: ShapeHint | None = None
+    superseded_warnings: tuple[type[Warning], ...] = ()
+
+
+def official_layout(model: nn.Module) -> OfficialLayout:
+    """The model's ``official_layout``; a ``ValueError`` naming the model when it has none."""
+    layout = getattr(model, "official_layout", None)
+    if not isinstance(layout, OfficialLayout):
+        name = getattr(model, "name", type(model).__name__)
+        raise ValueError(
+            f"model {name!r} has no official checkpoint layout ({type(model).__name__} declares "
+            "no official_layout)"
+        )
+    return layout
+
+
+# ------------------------------------------------------------------------------------------------
+# loading
+# ------------------------------------------------------------------------------------------------
 
 
 def _strip_module(state: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -179,21 +202,19 @@ def _strip_module(state: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     return dict(state)
 
 
-def official_state_dict(module: nn.Module, component: str) -> dict[str, torch.Tensor]:
-    """``module``'s state dict under the official names (for :func:`export_official_checkpoint`)."""
-    return {official_name(component, k): v for k, v in module.state_dict().items()}
-
-
 def load_official_module(
     module: nn.Module,
-    component: str,
+    rules: Sequence[Rule],
     state: Any,
     *,
     source: str,
     file_key: str,
     hint: Callable[[str, tuple, tuple], str] | None = None,
 ) -> None:
-    """Load an official sub-network state dict into ``module``; raise on the first bad tensor."""
+    """Load an official sub-network state dict into ``module``; raise on the first bad tensor.
+
+    :param hint: ``hint(official_name, got_shape, expected_shape)`` appended to a shape error.
+    """
     where = f"{source}: {file_key!r}"
     if not isinstance(state, Mapping):
         raise OfficialCheckpointError(f"{where} is not a state dict (a {type(state).__name__})")
@@ -202,7 +223,7 @@ def load_official_module(
     mapped: dict[str, torch.Tensor] = {}
     used = set()
     for key, tensor in ours.items():
-        name = official_name(component, key)
+        name = official_name(rules, key)
         if name not in state:
             raise OfficialCheckpointError(f"{where}: missing tensor {name!r} (ours: {key!r})")
         value = state[name]
@@ -226,7 +247,8 @@ def load_official_module(
     module.load_state_dict(mapped, strict=True)
 
 
-def _load_file(path: str | Path) -> dict[str, Any]:
+def read_official_file(path: str | Path) -> dict[str, Any]:
+    """The dict ``torch.save``'d in an official checkpoint file."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"official checkpoint not found: {path}")
@@ -250,112 +272,43 @@ def _require(payload: Mapping[str, Any], key: str, source: str, kind: str) -> An
     return payload[key]
 
 
-# (file key, attribute path in our model, component)
-DEPTH_FILE_KEYS: dict[str, list[tuple[str, str, str]]] = {
-    "voiced": [
-        ("encoder_image_state_dict", "depth_net.encoder_image", "vgg"),
-        ("encoder_depth_state_dict", "depth_net.encoder_depth", "vgg"),
-        ("decoder_state_dict", "depth_net.decoder", "voiced_decoder"),
-    ],
-    "fusionnet": [
-        (
-            "spatial_pyramid_pool_state_dict",
-            "prior_net.spatial_pyramid_pool",
-            "spatial_pyramid_pool",
-        ),
-        ("scaffnet_encoder_state_dict", "prior_net.encoder", "vgg"),
-        ("scaffnet_decoder_depth_state_dict", "prior_net.decoder", "multiscale_decoder"),
-        ("fusionnet_encoder_image_state_dict", "depth_net.encoder_image", "vgg"),
-        ("fusionnet_encoder_depth_state_dict", "depth_net.encoder_depth", "vgg"),
-        ("fusionnet_decoder_state_dict", "depth_net.decoder", "multiscale_decoder"),
-    ],
-    "kbnet": [
-        (
-            "sparse_to_dense_pool_state_dict",
-            "depth_net.sparse_to_dense_pool",
-            "sparse_to_dense_pool",
-        ),
-        ("encoder_state_dict", "depth_net.encoder", "kbnet_encoder"),
-        ("decoder_state_dict", "depth_net.decoder", "multiscale_decoder"),
-    ],
-}
-SCAFFNET_FILE_KEYS = [
-    ("spatial_pyramid_pool_state_dict", "spatial_pyramid_pool", "spatial_pyramid_pool"),
-    ("scaffnet_encoder_state_dict", "encoder", "vgg"),
-    ("scaffnet_decoder_depth_state_dict", "decoder", "multiscale_decoder"),
-]
-POSE_FILE_KEYS: dict[str, list[tuple[str, str, str]]] = {
-    "voiced": [
-        ("encoder_state_dict", "pose_net.encoder", "posenet_encoder"),
-        ("decoder_state_dict", "pose_net.decoder", "posenet_decoder"),
-    ],
-    "kbnet": [
-        ("encoder_state_dict", "pose_net", "resnet_encoder"),
-        ("decoder_state_dict", "pose_net", "resnet_decoder"),
-    ],
-}
-POSE_FILE_KEYS["fusionnet"] = POSE_FILE_KEYS["voiced"]
-_OPTIMIZER_KEY = {
-    "voiced": "optimizer_state_dict",
-    "fusionnet": "fusionnet_optimizer_state_dict",
-    "kbnet": "optimizer_state_dict",
-}
-
-
-def _submodule(root: nn.Module, dotted: str) -> nn.Module:
-    module = root
-    for part in dotted.split("."):
-        module = getattr(module, part)
-    return module
-
-
-class _ResNetPart(nn.Module):
-    """View of the ResNet pose net restricted to its encoder or decoder tensors."""
-
-    def __init__(self, net: nn.Module, part: str):
-        super().__init__()
-        self._net = [net]
-        self._part = part
-
-    def _keep(self, key: str) -> bool:
-        return key.startswith("head.") == (self._part == "decoder")
-
-    def state_dict(self, *args, **kwargs):  # type: ignore[override]
-        return {k: v for k, v in self._net[0].state_dict().items() if self._keep(k)}
-
-    def load_state_dict(self, state, strict=True):  # type: ignore[override]
-        return self._net[0].load_state_dict(state, strict=False)
-
-
-def _target(model: nn.Module, attr: str, component: str) -> nn.Module:
-    module = _submodule(model, attr)
-    if component == "resnet_encoder":
-        return _ResNetPart(module, "encoder")
-    if component == "resnet_decoder":
-        return _ResNetPart(module, "decoder")
-    return module
-
-
-def _pool_hint(model_setting: str):
-    def hint(name: str, got: tuple, expected: tuple) -> str:
-        if name.startswith("pool_convs.0."):
-            other = "outdoor" if model_setting == "indoor" else "indoor"
-            return (
-                f"; the checkpoint has {got[1]} sparse-to-dense pools, the {model_setting} "
-                f"KBNet {expected[1]}: it is probably an {other} checkpoint (use --setting {other})"
-            )
-        return ""
-
-    return hint
-
-
-def load_official_scaffnet(scaffnet: nn.Module, payload: Mapping[str, Any], source: str) -> None:
-    """Load the ScaffNet tensors of an official ScaffNet or FusionNet checkpoint dict."""
-    for file_key, attr, component in SCAFFNET_FILE_KEYS:
-        state = _require(payload, file_key, source, "ScaffNet")
+def load_official_parts(
+    root: nn.Module,
+    parts: Sequence[OfficialPart],
+    payload: Mapping[str, Any],
+    *,
+    source: str,
+    kind: str,
+    hint: Callable[[str, tuple, tuple], str] | None = None,
+) -> None:
+    """Load every part of an official file's dict ``payload`` into ``root`` (``kind``, e.g.
+    ``"kbnet depth"``, names the expected file in the error for a missing dict)."""
+    for part in parts:
+        state = _require(payload, part.file_key, source, kind)
         load_official_module(
-            _submodule(scaffnet, attr), component, state, source=source, file_key=file_key
+            part.module(root), part.rules, state, source=source, file_key=part.file_key, hint=hint
         )
+
+
+# ------------------------------------------------------------------------------------------------
+# import and export of a whole model
+# ------------------------------------------------------------------------------------------------
+
+
+def _build(model_name: str, setting: str, options: Mapping[str, Any]) -> DepthModel:
+    """Build ``model_name`` through the registry; drop the warnings its layout supersedes."""
+    try:
+        factory = get_registry().model(model_name)
+    except UnknownNameError as exc:
+        raise ValueError(f"no official checkpoint import for model {model_name!r}: {exc}") from None
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model = factory(setting, **options)
+    layout = official_layout(model)
+    for w in caught:
+        if not issubclass(w.category, layout.superseded_warnings):
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
+    return model
 
 
 def import_official_checkpoint(
@@ -364,24 +317,16 @@ def import_official_checkpoint(
     setting: str,
     **options: Any,
 ) -> DepthModel:
-    """Build ``model_name`` (``voiced``, ``fusionnet`` or ``kbnet``) for ``setting`` and load an
-    official checkpoint into it.
+    """Build ``model_name`` (a registered model whose class declares an ``official_layout``:
+    ``voiced``, ``fusionnet``, ``kbnet``) for ``setting`` and load an official checkpoint into it.
 
     ``path_or_paths`` is the depth checkpoint, or ``[depth, pose]`` (the pose file is optional; a
     model without one keeps a freshly initialised pose network and a warning says so). ``options``
     go to the model factory (e.g. ``min_depth``/``max_depth``: an official checkpoint does not
-    record its prediction range). The model is returned in eval mode with ``import_info``
-    (files, ``train_step``).
+    record its prediction range). The model's ``after_official_import(info)``, if it has one, runs
+    after loading. The model is returned in eval mode with ``import_info`` (files,
+    ``train_step``).
     """
-    from .fusionnet import ScaffNetInitWarning, build_fusionnet
-    from .kbnet import build_kbnet
-    from .voiced import build_voiced
-
-    builders = {"voiced": build_voiced, "fusionnet": build_fusionnet, "kbnet": build_kbnet}
-    if model_name not in builders:
-        raise ValueError(
-            f"no official checkpoint import for model {model_name!r}; known: {sorted(builders)}"
-        )
     if isinstance(path_or_paths, (str, Path)):
         paths = [Path(path_or_paths)]
     else:
@@ -390,40 +335,29 @@ def import_official_checkpoint(
         raise ValueError(
             f"expected a depth checkpoint and optionally a pose checkpoint, got {len(paths)} paths"
         )
+    model = _build(model_name, setting, options)
+    layout = official_layout(model)
+    hint = None
+    if layout.shape_hint is not None:
+        shape_hint = layout.shape_hint
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ScaffNetInitWarning)  # the prior comes from the file
-        model = builders[model_name](setting, **options)
+        def hint(name: str, got: tuple, expected: tuple) -> str:
+            return shape_hint(model, name, got, expected)
 
-    depth_payload = _load_file(paths[0])
-    hint = _pool_hint(setting) if model_name == "kbnet" else None
-    for file_key, attr, component in DEPTH_FILE_KEYS[model_name]:
-        state = _require(depth_payload, file_key, str(paths[0]), f"{model_name} depth")
-        load_official_module(
-            _target(model, attr, component),
-            component,
-            state,
-            source=str(paths[0]),
-            file_key=file_key,
-            hint=hint,
-        )
+    depth_payload = read_official_file(paths[0])
+    load_official_parts(
+        model, layout.depth, depth_payload, source=str(paths[0]), kind=f"{model_name} depth",
+        hint=hint,
+    )
     info: dict[str, Any] = {
         "depth_checkpoint": str(paths[0]),
         "train_step": depth_payload.get("train_step"),
     }
-    if model_name == "fusionnet":
-        model.scaffnet_source = f"{paths[0]} (official FusionNet checkpoint)"
     if len(paths) == 2:
-        pose_payload = _load_file(paths[1])
-        for file_key, attr, component in POSE_FILE_KEYS[model_name]:
-            state = _require(pose_payload, file_key, str(paths[1]), f"{model_name} pose")
-            load_official_module(
-                _target(model, attr, component),
-                component,
-                state,
-                source=str(paths[1]),
-                file_key=file_key,
-            )
+        pose_payload = read_official_file(paths[1])
+        load_official_parts(
+            model, layout.pose, pose_payload, source=str(paths[1]), kind=f"{model_name} pose"
+        )
         info["pose_checkpoint"] = str(paths[1])
     else:
         warnings.warn(
@@ -431,6 +365,9 @@ def import_official_checkpoint(
             stacklevel=2,
         )
     model.import_info = info
+    after = getattr(model, "after_official_import", None)
+    if after is not None:
+        after(info)
     model.eval()
     return model
 
@@ -438,16 +375,15 @@ def import_official_checkpoint(
 def export_official_checkpoint(
     model: DepthModel, depth_path: str | Path, pose_path: str | Path | None = None, step: int = 0
 ) -> None:
-    """Write ``model`` as official checkpoint files (the layouts above; empty optimizer states)."""
-    name = model.name
-    if name not in DEPTH_FILE_KEYS:
-        raise ValueError(f"no official checkpoint layout for model {name!r}")
-    depth: dict[str, Any] = {"train_step": step, _OPTIMIZER_KEY[name]: {}}
-    for file_key, attr, component in DEPTH_FILE_KEYS[name]:
-        depth[file_key] = official_state_dict(_target(model, attr, component), component)
+    """Write ``model`` as official checkpoint files (its ``official_layout``; empty optimizer
+    states)."""
+    layout = official_layout(model)
+    depth: dict[str, Any] = {"train_step": step, layout.optimizer_key: {}}
+    for part in layout.depth:
+        depth[part.file_key] = official_state_dict(part.module(model), part.rules)
     torch.save(depth, depth_path)
     if pose_path is not None:
-        pose: dict[str, Any] = {"train_step": step, "optimizer_state_dict": {}}
-        for file_key, attr, component in POSE_FILE_KEYS[name]:
-            pose[file_key] = official_state_dict(_target(model, attr, component), component)
+        pose: dict[str, Any] = {"train_step": step, layout.pose_optimizer_key: {}}
+        for part in layout.pose:
+            pose[part.file_key] = official_state_dict(part.module(model), part.rules)
         torch.save(pose, pose_path)

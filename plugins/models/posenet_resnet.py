@@ -11,9 +11,15 @@ Input ``cat([I_t, I_tau])`` (6 channels, [0, 1]).
   identity is used).
 * Decoder: two 3x3 stride-2 convs 256 -> 256 with BN and ReLU, a 1x1 conv 256 -> 6 (no BN, no
   activation), the spatial mean, times 0.01 -> ``[r(3), t(3)]``.
-* ``r`` is axis-angle: ``M = T(t) · R(r)`` (:func:`uncle_bench.geometry.pose_from_axis_angle`).
+* ``r`` is axis-angle: ``M = T(t) · R(r)`` (:func:`uncle_bench.api.ops.pose_from_axis_angle`).
 
 4,063,104 parameters. Convolutions have no bias and are Xavier-normal initialised.
+
+Official names (the official ResNet-18 pose encoder and decoder, saved as the pose file's
+``encoder_state_dict`` and ``decoder_state_dict``; :data:`RESNET_POSE_OFFICIAL_PARTS`): encoder
+``stem.*`` -> ``conv1.*``, ``stages.{s-2}.{b}.conv1/conv2.*`` -> ``blocks{s}.{b}.conv1/conv2.*``,
+``stages.{s-2}.{b}.shortcut.*`` -> ``blocks{s}.{b}.projection.*``; decoder ``head.{i}.*`` ->
+``conv.{i}.*``.
 """
 
 from __future__ import annotations
@@ -27,8 +33,16 @@ from torch import nn
 from uncle_bench.api.ops import pose_from_vector
 
 from .layers import ConvBlock, make_activation
+from .official_import import OfficialPart, Rule
 
-__all__ = ["ResidualBlock", "ResNetPoseNet", "RESNET_POSE_FILTERS"]
+__all__ = [
+    "ResidualBlock",
+    "ResNetPoseNet",
+    "RESNET_POSE_FILTERS",
+    "RESNET_POSE_ENCODER_OFFICIAL_RULES",
+    "RESNET_POSE_DECODER_OFFICIAL_RULES",
+    "RESNET_POSE_OFFICIAL_PARTS",
+]
 
 RESNET_POSE_FILTERS = (16, 32, 64, 128, 256)
 BLOCKS_PER_STAGE = 2
@@ -86,3 +100,35 @@ class ResNetPoseNet(nn.Module):
 
     def forward(self, image_t: torch.Tensor, image_tau: torch.Tensor) -> torch.Tensor:
         return pose_from_vector(self.forward_vector(image_t, image_tau), self.rotation)
+
+
+#: our :class:`ResNetPoseNet` tensor names (all but ``head``) -> the official pose encoder's
+RESNET_POSE_ENCODER_OFFICIAL_RULES = (
+    Rule(r"^stem\.(.*)$", r"conv1.\1"),
+    Rule(
+        r"^stages\.(\d)\.(\d+)\.shortcut\.(.*)$",
+        lambda m: f"blocks{int(m[1]) + 2}.{m[2]}.projection.{m[3]}",
+    ),
+    Rule(
+        r"^stages\.(\d)\.(\d+)\.(conv[12])\.(.*)$",
+        lambda m: f"blocks{int(m[1]) + 2}.{m[2]}.{m[3]}.{m[4]}",
+    ),
+)
+#: our :class:`ResNetPoseNet`'s ``head`` tensor names -> the official pose decoder's
+RESNET_POSE_DECODER_OFFICIAL_RULES = (Rule(r"^head\.(\d)\.(.*)$", r"conv.\1.\2"),)
+
+
+def _in_decoder(name: str) -> bool:
+    return name.startswith("head.")
+
+
+def _in_encoder(name: str) -> bool:
+    return not _in_decoder(name)
+
+
+#: the official pose file's dicts, relative to a :class:`ResNetPoseNet` (``.under("pose_net")``
+#: in a model): our one network is the official encoder (all but ``head``) and decoder
+RESNET_POSE_OFFICIAL_PARTS = (
+    OfficialPart("encoder_state_dict", "", RESNET_POSE_ENCODER_OFFICIAL_RULES, _in_encoder),
+    OfficialPart("decoder_state_dict", "", RESNET_POSE_DECODER_OFFICIAL_RULES, _in_decoder),
+)

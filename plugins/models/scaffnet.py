@@ -16,6 +16,11 @@ trains one the way ScaffNet is trained in the paper's lineage: supervised, on sy
 dense ground truth, L1 loss ``mean(v |d - min(gt, d_max)|)`` with ``v = gt > 0`` (the official
 ``supervised_l1``). :func:`load_scaffnet_weights` reads either that checkpoint or an official
 ScaffNet/FusionNet checkpoint.
+
+Official names (:data:`SCAFFNET_OFFICIAL_PARTS`; an official ScaffNet file and the FusionNet
+depth file hold ScaffNet as ``spatial_pyramid_pool_state_dict``, ``scaffnet_encoder_state_dict``
+and ``scaffnet_decoder_depth_state_dict``): the pool's ``mix.{i}.*`` -> ``convs.{i}.*``
+(:data:`SPP_OFFICIAL_RULES`); encoder and decoder as :mod:`.vgg` and :mod:`.decoders` name them.
 """
 
 from __future__ import annotations
@@ -35,10 +40,11 @@ from torch import nn
 from uncle_bench.api import DatasetAdapter
 
 from .base import inverse_depth_to_depth
-from .decoders import MultiScaleDecoder
+from .decoders import MULTISCALE_DECODER_OFFICIAL_RULES, MultiScaleDecoder
 from .layers import ConvBlock, count_parameters, max_pool_same
+from .official_import import OfficialPart, Rule, load_official_parts
 from .settings import setting_config
-from .vgg import VGGEncoder
+from .vgg import VGG_OFFICIAL_RULES, VGGEncoder
 
 __all__ = [
     "SPP_POOL_SIZES",
@@ -46,6 +52,8 @@ __all__ = [
     "SCAFFNET_DECODER_FILTERS",
     "SpatialPyramidPool",
     "ScaffNet",
+    "SPP_OFFICIAL_RULES",
+    "SCAFFNET_OFFICIAL_PARTS",
     "load_scaffnet_weights",
     "pretrain_scaffnet",
 ]
@@ -121,6 +129,19 @@ class ScaffNet(nn.Module):
 # checkpoints
 # ------------------------------------------------------------------------------------------------
 
+#: our :class:`SpatialPyramidPool` tensor names -> the official spatial pyramid pool's
+SPP_OFFICIAL_RULES = (Rule(r"^mix\.(\d+)\.(.*)$", r"convs.\1.\2"),)
+
+#: ScaffNet's dicts in an official ScaffNet or FusionNet file, relative to a :class:`ScaffNet`
+#: (``.under("prior_net")`` in FusionNet)
+SCAFFNET_OFFICIAL_PARTS = (
+    OfficialPart("spatial_pyramid_pool_state_dict", "spatial_pyramid_pool", SPP_OFFICIAL_RULES),
+    OfficialPart("scaffnet_encoder_state_dict", "encoder", VGG_OFFICIAL_RULES),
+    OfficialPart(
+        "scaffnet_decoder_depth_state_dict", "decoder", MULTISCALE_DECODER_OFFICIAL_RULES
+    ),
+)
+
 SCAFFNET_CHECKPOINT_KIND = "scaffnet"
 
 
@@ -130,8 +151,8 @@ def load_scaffnet_weights(scaffnet: ScaffNet, path: str | Path) -> dict[str, Any
     Accepts (a) a checkpoint written by :func:`pretrain_scaffnet` (``{'model': 'scaffnet',
     'setting', 'state_dict', 'extra'}``) or (b) an official ScaffNet or FusionNet checkpoint
     (``scaffnet_encoder_state_dict``, ``scaffnet_decoder_depth_state_dict``,
-    ``spatial_pyramid_pool_state_dict``; names mapped by
-    :mod:`uncle_bench_plugins.models.official_import`). Returns the checkpoint's metadata.
+    ``spatial_pyramid_pool_state_dict``; names mapped by :data:`SCAFFNET_OFFICIAL_PARTS`).
+    Returns the checkpoint's metadata.
     """
     path = Path(path)
     if not path.is_file():
@@ -150,9 +171,9 @@ def load_scaffnet_weights(scaffnet: ScaffNet, path: str | Path) -> dict[str, Any
             **payload.get("extra", {}),
         }
     if "scaffnet_encoder_state_dict" in payload:
-        from .official_import import load_official_scaffnet
-
-        load_official_scaffnet(scaffnet, payload, str(path))
+        load_official_parts(
+            scaffnet, SCAFFNET_OFFICIAL_PARTS, payload, source=str(path), kind="ScaffNet"
+        )
         return {"format": "official", "train_step": payload.get("train_step")}
     raise ValueError(
         f"{path}: not a ScaffNet checkpoint (keys: {sorted(payload)[:8]}); expected an "

@@ -2,7 +2,7 @@
 
 The harness's CPU-sized model for the synthetic twins (not one of the paper's three). The sparse
 points are interpolated piecewise-linearly over their Delaunay triangulation (nearest-neighbour
-outside the hull, :func:`uncle_bench.scaffold.scaffold_batch`); an image encoder and a depth
+outside the hull, :func:`uncle_bench.api.ops.scaffold_batch`); an image encoder and a depth
 encoder (input: scaffold / max depth, validity map) feed a decoder with skip connections whose
 output ``r`` is a log-scale residual:
 
@@ -31,21 +31,22 @@ from typing import Literal
 
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 from torch import nn
 
-from uncle_bench.api import DepthModel
+from uncle_bench.api import DepthModel, Options, parse_options
 from uncle_bench.api.ops import pose_from_vector, scaffold_batch
 
 RANGES = {"indoor": (0.1, 8.0), "outdoor": (1.5, 100.0)}
 
 
-class ScaffoldUNetOptions(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class ScaffoldUNetOptions(Options):
     width: int = Field(default=16, ge=4, description="channels of the first level")
-    levels: int = Field(default=3, ge=1, le=5)
-    min_depth: float | None = Field(default=None, gt=0)
-    max_depth: float | None = Field(default=None, gt=0)
+    levels: int = Field(default=3, ge=1, le=5, description="encoder/decoder levels")
+    min_depth: float | None = Field(default=None, gt=0,
+                                    description="lower output bound in m (default: the setting's)")
+    max_depth: float | None = Field(default=None, gt=0,
+                                    description="upper output bound in m (default: the setting's)")
     clamp_gradient: Literal["straight_through", "zero"] = Field(
         default="straight_through",
         description="gradient of the output clamp: identity (recoverable) or torch.clamp's (zero "
@@ -146,7 +147,8 @@ class ScaffoldUNet(DepthModel):
     supports_vmap = False  # the scaffold is computed with scipy
 
     def __init__(self, setting: Literal["indoor", "outdoor"], **options):
-        opts = ScaffoldUNetOptions(**options)
+        opts = parse_options(ScaffoldUNetOptions, options, kind="model", name=self.name,
+                             field="model.options")
         lo, hi = RANGES[setting]
         super().__init__(setting, opts.min_depth or lo, opts.max_depth or hi)
         if self.min_depth >= self.max_depth:
@@ -183,4 +185,8 @@ class ScaffoldUNet(DepthModel):
 
 
 def build_scaffold_unet(setting, **options) -> ScaffoldUNet:
+    """Factory ``scaffold-unet`` (options: :class:`ScaffoldUNetOptions`)."""
     return ScaffoldUNet(setting, **options)
+
+
+build_scaffold_unet.Options = ScaffoldUNetOptions

@@ -24,7 +24,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Mapping, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import Field, model_validator
+
+from uncle_bench.api import Options, OptionsError
+from uncle_bench.api import parse_options as parse_plugin_options
 
 __all__ = [
     "IMAGE_FILTERS",
@@ -65,14 +68,10 @@ def setting_config(setting: str) -> SettingConfig:
     return SETTINGS[setting]
 
 
-class OptionsError(ValueError):
-    """Invalid model options; the message names the model and the offending key."""
-
-
-class ModelOptions(BaseModel):
-    """Options every paper model accepts (unknown keys are rejected)."""
-
-    model_config = ConfigDict(extra="forbid")
+class ModelOptions(Options):
+    """Options every paper model accepts (unknown keys are rejected); each factory declares its
+    subclass as its ``Options`` attribute (``build_kbnet.Options``), which the runner validates
+    ``model.options`` with before calling the factory."""
 
     min_depth: float | None = Field(default=None, gt=0, description="override the setting's d_min")
     max_depth: float | None = Field(default=None, gt=0, description="override the setting's d_max")
@@ -98,16 +97,7 @@ OptionsT = TypeVar("OptionsT", bound=ModelOptions)
 def parse_options(
     model_name: str, cls: type[OptionsT], options: Mapping[str, Any] | None
 ) -> OptionsT:
-    """Validate ``options`` with ``cls``; errors name the model and each bad key."""
-    try:
-        return cls(**dict(options or {}))
-    except ValidationError as exc:
-        problems = []
-        for err in exc.errors():
-            key = ".".join(str(p) for p in err.get("loc", ())) or "(options)"
-            if err.get("type") == "extra_forbidden":
-                known = ", ".join(sorted(cls.model_fields))
-                problems.append(f"unknown option {key!r} (known options: {known})")
-            else:
-                problems.append(f"option {key!r}: {err.get('msg')}")
-        raise OptionsError(f"model {model_name!r}: " + "; ".join(problems)) from None
+    """Validate ``options`` with ``cls`` as the runner does (:func:`uncle_bench.api.parse_options`):
+    an :class:`~uncle_bench.api.OptionsError` ``model 'NAME': invalid model.options:`` with one
+    ``model.options.FIELD: message`` line per bad field."""
+    return parse_plugin_options(cls, options, kind="model", name=model_name, field="model.options")

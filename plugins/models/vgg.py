@@ -4,6 +4,10 @@ Five stages, each halving the resolution (latent at 1/32). Stage 1 is one 5x5 st
 convolution; stages 2-5 are ``n`` 3x3 convolutions with the last one stride 2. Convolutions per
 stage: VGG8 ``[1, 1, 1, 1, 1]``, VGG11 ``[1, 1, 2, 2, 2]`` (spec 2.3/2.4). ``forward`` returns the
 latent (stage 5) and the skips (outputs of stages 1-4, full-resolution first).
+
+Official names (:data:`VGG_OFFICIAL_RULES`): ``stage1.0.*`` ->
+``conv1.*``; ``stage{i}.{j}.*`` -> ``conv{i}.conv_block.{j}.*`` (VOICED ``encoder_image`` /
+``encoder_depth``, FusionNet ``fusionnet_encoder_*``, ScaffNet ``scaffnet_encoder``).
 """
 
 from __future__ import annotations
@@ -14,10 +18,17 @@ import torch
 from torch import nn
 
 from .layers import Activation, ConvBlock, conv_stack
+from .official_import import Rule
 
-__all__ = ["VGG_CONVOLUTIONS", "VGGEncoder"]
+__all__ = ["VGG_CONVOLUTIONS", "VGGEncoder", "VGG_OFFICIAL_RULES"]
 
 VGG_CONVOLUTIONS = {8: (1, 1, 1, 1, 1), 11: (1, 1, 2, 2, 2)}
+
+#: our :class:`VGGEncoder` tensor names -> the official VGG encoder's
+VGG_OFFICIAL_RULES = (
+    Rule(r"^stage1\.0\.(.*)$", r"conv1.\1"),
+    Rule(r"^stage(\d)\.(\d+)\.(.*)$", r"conv\1.conv_block.\2.\3"),
+)
 
 
 class VGGEncoder(nn.Module):

@@ -3,7 +3,7 @@
 Depth network (10,041,200 parameters):
 
 * **Scaffolding** of the sparse points: piecewise-linear interpolation over their Delaunay
-  triangulation, 0 outside the convex hull (:func:`uncle_bench.scaffold.linear_interpolate`),
+  triangulation, 0 outside the convex hull (:func:`uncle_bench.api.ops.linear_interpolate`),
   recomputed for every sample of every forward pass (no outlier removal on the input). The depth
   branch input is ``cat([scaffold, validity])`` (2 channels). With fewer than three points or
   collinear points the scaffold is the sparse map itself (the official fallback).
@@ -14,7 +14,7 @@ Depth network (10,041,200 parameters):
   bilinear up-sampling to H x W, then ``d = d_min / (s + d_min / d_max)``.
 
 Pose network: the ``posenet`` encoder with Euler angles and LeakyReLU
-(:class:`uncle_bench.pose.PoseNet`, 1,587,776 parameters). ``extra_losses`` adds the
+(:class:`uncle_bench.api.ops.PoseNet`, 1,587,776 parameters). ``extra_losses`` adds the
 pose-consistency term ``w_pose (MSE(g_{t-1,t} g_{t,t-1}, I) + MSE(g_{t+1,t} g_{t,t+1}, I))``
 (``w_pose`` 0.1); the forward poses come from the loss's own pose calls (cache), the backward
 poses ``g_{t,tau} = PoseNet(I_tau, I_t)`` are computed here, as the official wrapper does.
@@ -22,11 +22,16 @@ poses ``g_{t,tau} = PoseNet(I_tau, I_t)`` are computed here, as the official wra
 Scaffolding speed. The official code calls ``scipy``'s ``LinearNDInterpolator`` per sample per
 forward (on a 2-core CPU ~25-55 ms per 416 x 512 frame with 1,500 points, 0.24-1 s per 320 x 768
 frame with 12,000 lidar points). Here :class:`Scaffolder` (a) uses the rasterising
-:func:`~uncle_bench.scaffold.linear_interpolate` (~11-16 ms and ~90 ms, identical values), (b) runs the samples of a batch in a thread
+:func:`~uncle_bench.api.ops.linear_interpolate` (~11-16 ms and ~90 ms, identical values), (b) runs the samples of a batch in a thread
 pool (Qhull and numpy release the GIL), and (c) keeps an LRU cache keyed by a hash of the sparse
 points, so an unchanged input (the same evaluation frame at every stage, an LwF teacher's clean
 input, a training sample without sparse-point augmentation) is interpolated once. On CUDA the
 image encoder is queued before the CPU interpolation starts, so the two overlap.
+
+Official checkpoint (:attr:`VOICEDModel.official_layout`): the depth file holds ``train_step``,
+``optimizer_state_dict``, ``encoder_image_state_dict``, ``encoder_depth_state_dict`` (VGG11,
+:mod:`.vgg`) and ``decoder_state_dict`` (:mod:`.decoders`); the pose file the ``posenet``
+(:mod:`.posenet`).
 """
 
 from __future__ import annotations
@@ -46,10 +51,12 @@ from uncle_bench.api import Batch
 from uncle_bench.api.ops import PoseNet, linear_interpolate
 
 from .base import PaperModel, inverse_depth_to_depth
-from .decoders import VOICEDDecoder
+from .decoders import VOICED_DECODER_OFFICIAL_RULES, VOICEDDecoder
 from .layers import count_parameters
+from .official_import import OfficialLayout, OfficialPart
+from .posenet import POSENET_OFFICIAL_PARTS
 from .settings import DEPTH_FILTERS, IMAGE_FILTERS, ModelOptions, parse_options, setting_config
-from .vgg import VGGEncoder
+from .vgg import VGG_OFFICIAL_RULES, VGGEncoder
 
 __all__ = [
     "VoicedOptions",
@@ -207,6 +214,15 @@ class VOICEDModel(PaperModel):
     name = "voiced"
     supports_vmap = False  # the scaffold is computed with scipy
     official_parameters = {"depth": 10_041_200, "pose": 1_587_776}
+    official_layout = OfficialLayout(
+        depth=(
+            OfficialPart("encoder_image_state_dict", "depth_net.encoder_image", VGG_OFFICIAL_RULES),
+            OfficialPart("encoder_depth_state_dict", "depth_net.encoder_depth", VGG_OFFICIAL_RULES),
+            OfficialPart("decoder_state_dict", "depth_net.decoder", VOICED_DECODER_OFFICIAL_RULES),
+        ),
+        pose=tuple(part.under("pose_net") for part in POSENET_OFFICIAL_PARTS),
+        optimizer_key="optimizer_state_dict",
+    )
 
     def __init__(self, setting: str, options: VoicedOptions | None = None):
         options = options or VoicedOptions()
@@ -272,3 +288,6 @@ class VOICEDModel(PaperModel):
 def build_voiced(setting: str, **options: Any) -> VOICEDModel:
     """Factory ``voiced``: ``build_voiced(setting, **options)`` (options: :class:`VoicedOptions`)."""
     return VOICEDModel(setting, parse_options("voiced", VoicedOptions, options))
+
+
+build_voiced.Options = VoicedOptions

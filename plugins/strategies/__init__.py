@@ -1,6 +1,6 @@
 """Built-in continual-learning strategies: Finetuned and the paper's five methods (§3).
 
-Each is an ordinary :class:`uncle_bench.interfaces.CLStrategy` plugin registered through the
+Each is an ordinary :class:`uncle_bench.api.CLStrategy` plugin registered through the
 ``uncle_bench`` entry-point group, exactly as a third-party strategy would be. Where the paper and
 the official code differ, the choices are in each module's docstring and in CONTRIBUTING.md
 ("Strategies: choices where paper and code differ").

@@ -11,7 +11,7 @@ a major bump removes or changes one (CONTRIBUTING, "The plugin API and its promi
   :func:`collate`, :func:`slice_batch`, :func:`crop_batch`, :func:`batch_tensors`.
 * **Hooks and context**: :data:`hookimpl`, :class:`StageContext` (typed: ``loss_fn``,
   ``make_batch``, ``make_optimizer``, ``lr_at``, ``train_crop``, ``progress``), :class:`LossFn`,
-  :class:`Progress`.
+  :class:`Progress`, :func:`resolve_crop`.
 * **Strategy helpers**: :func:`derive_seed`, :func:`seeded_generator`, :func:`frozen_copy`,
   :func:`trainable_copy`, :func:`named_depth_parameters`, :func:`snapshot`, :func:`to_cpu`,
   :func:`to_device`, :func:`require`, :func:`check_tensors_match`, :func:`compute_fisher`,
@@ -36,6 +36,7 @@ from uncle_bench.core.interfaces import (
     StageContext,
     StrategyParams,
     no_progress,
+    resolve_crop,
 )
 from uncle_bench.core.loader import ENTRY_POINT_GROUP, get_registry, hookimpl, load_registry
 from uncle_bench.core.options import Options, OptionsError, parse_options
@@ -104,6 +105,7 @@ __all__ = [
     "Progress",
     "StageContext",
     "no_progress",
+    "resolve_crop",
     # strategy helpers
     "check_tensors_match",
     "compute_fisher",

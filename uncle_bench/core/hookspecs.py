@@ -31,7 +31,7 @@ def uncle_bench_register_models(register):
     :param register: ``register(name: str, factory, description: str = "")``. ``factory`` is
         called as ``factory(setting, **options)`` with ``setting`` ``"indoor"`` or ``"outdoor"``
         (taken from the first dataset of the sequence) and the ``model.options`` mapping of the run
-        configuration; it returns a :class:`uncle_bench.interfaces.DepthModel` whose
+        configuration; it returns a :class:`uncle_bench.api.DepthModel` whose
         ``forward_depth`` maps images ``(N,3,H,W)`` in [0,1], sparse depth and validity
         ``(N,1,H,W)`` in metres, intrinsics ``(N,3,3)`` to depth ``(N,1,H,W)`` in metres.
     :return: ignored.
@@ -48,7 +48,7 @@ def uncle_bench_register_strategies(register):
     """Register continual-learning strategies.
 
     :param register: ``register(name: str, strategy_class, description: str = "")``.
-        ``strategy_class`` is a subclass of :class:`uncle_bench.interfaces.CLStrategy`; its
+        ``strategy_class`` is a subclass of :class:`uncle_bench.api.CLStrategy`; its
         ``Params`` pydantic model validates the ``strategy.params`` of the run configuration, and it
         is instantiated as ``strategy_class(params)``.
     :return: ignored.
@@ -65,7 +65,7 @@ def uncle_bench_register_datasets(register):
     """Register dataset adapters.
 
     :param register: ``register(name: str, adapter_class, description: str = "")``.
-        ``adapter_class`` is a subclass of :class:`uncle_bench.interfaces.DatasetAdapter` with
+        ``adapter_class`` is a subclass of :class:`uncle_bench.api.DatasetAdapter` with
         ``setting`` and ``protocol`` set; it is instantiated as ``adapter_class(root, options)``
         where ``root`` is the data root of the run configuration for that dataset (or ``None``) and
         ``options`` its options mapping.

@@ -25,6 +25,8 @@ class OptionsError(ValueError):
 
 def _type_name(annotation: Any) -> str:
     """``int``, ``int | None``, ``'add' | 'split'`` (a ``Literal`` lists its choices)."""
+    if typing.get_origin(annotation) is typing.Annotated:  # StrictInt, constrained types
+        return _type_name(typing.get_args(annotation)[0])
     if typing.get_origin(annotation) is typing.Literal:
         return " | ".join(repr(a) for a in typing.get_args(annotation))
     if typing.get_origin(annotation) in (typing.Union, types.UnionType):

@@ -1,4 +1,4 @@
-"""Run any :class:`~uncle_bench.interfaces.DepthModel` on files: image + sparse depth + intrinsics.
+"""Run any :class:`~uncle_bench.api.DepthModel` on files: image + sparse depth + intrinsics.
 
 File conventions (those of KITTI and of the official code, spec 1.1):
 

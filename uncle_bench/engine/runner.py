@@ -386,7 +386,10 @@ def execute(run: RunState) -> RunResult:
         status = "complete"
     finally:
         if status != "complete":
-            run.store.finish_run(run.run_id, status, time.perf_counter() - run.started)
+            try:
+                run.store.finish_run(run.run_id, status, time.perf_counter() - run.started)
+            finally:
+                run.store.close()
     try:
         return finish(run, status)
     finally:

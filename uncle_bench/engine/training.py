@@ -1,7 +1,7 @@
 """One stage of unsupervised training under a continual-learning strategy.
 
 A step is: the next batch of triplets -> ``strategy.transform_batches`` -> for each batch the
-unsupervised loss (photometric + sparse depth + smoothness, :func:`uncle_bench.losses.unsupervised_loss`)
+unsupervised loss (photometric + sparse depth + smoothness, :func:`uncle_bench.ops.losses.unsupervised_loss`)
 summed over batches -> ``+ strategy.loss_terms`` -> backward -> Adam step -> ``strategy.after_step``.
 
 The step reads no tensor value on the host: losses are accumulated on the device and copied out

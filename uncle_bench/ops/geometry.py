@@ -1,6 +1,6 @@
 """Camera geometry for the photometric reprojection loss.
 
-Conventions (see :mod:`uncle_bench.interfaces`): depth in metres ``(N, 1, H, W)``; intrinsics
+Conventions (see :mod:`uncle_bench.core.samples`): depth in metres ``(N, 1, H, W)``; intrinsics
 ``K`` ``(N, 3, 3)`` in pixels; a pose ``g_{tau t}`` ``(N, 4, 4)`` maps camera-t points into
 camera tau. Pixel coordinates are the integer indices ``x = 0..W-1``, ``y = 0..H-1`` (no +0.5
 offset), as in the official code (spec 3.2).

@@ -17,7 +17,7 @@ the same objective, so this module implements the **VOICED/FusionNet variant** f
   ``clamp_sparse_depth=True`` gives the KBNet/FusionNet behaviour.
 
 Warped images are sampled with border padding and **not** masked by the ``inside`` map of
-:func:`uncle_bench.geometry.warp` (no auto-masking, no min-reprojection), as in the official code.
+:func:`uncle_bench.ops.geometry.warp` (no auto-masking, no min-reprojection), as in the official code.
 Smoothness acts on metric depth. Outlier removal (7 x 7, 1.5 m) filters the sparse-depth target.
 
 All functions are free of host syncs (no ``.item()``, no branching on tensor values).

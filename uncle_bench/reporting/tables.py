@@ -8,6 +8,7 @@ from typing import Any, Iterable
 import numpy as np
 import pandas as pd
 
+from uncle_bench.evaluation.aggregate import aggregate_seeds
 from uncle_bench.evaluation.cl_metrics import summarize
 from uncle_bench.evaluation.specs import METRICS, UNITS
 from uncle_bench.results.matrix import datasets_of, result_matrix
@@ -63,6 +64,32 @@ def summary_table(rows: Iterable[dict[str, Any]]) -> pd.DataFrame:
                 }
             )
     return pd.DataFrame(out, columns=SUMMARY_COLUMNS)
+
+
+SEED_COLUMNS = [
+    "model", "strategy", "sequence", "metric", "unit", "seeds",
+    "average_forgetting_pct", "average_forgetting_pct_sd",
+    "average_performance", "average_performance_sd", "spto", "spto_sd",
+]
+
+
+def seed_table(rows: Iterable[dict[str, Any]]) -> pd.DataFrame:
+    """One row per (model, strategy, sequence, metric): each CL metric's mean and sample standard
+    deviation over the runs' seeds (:func:`uncle_bench.evaluation.aggregate.aggregate_seeds`);
+    ``seeds`` counts the runs with a complete matrix."""
+    summary = summary_table(rows)
+    if summary.empty:
+        return pd.DataFrame(columns=SEED_COLUMNS)
+    out = []
+    keys = ["model", "strategy", "sequence", "metric"]
+    for (model, strategy, sequence, metric), group in summary.groupby(keys, sort=False):
+        record: dict[str, Any] = {"model": model, "strategy": strategy, "sequence": sequence,
+                                  "metric": metric, "unit": UNITS[metric]}
+        for column in ("average_forgetting_pct", "average_performance", "spto"):
+            agg = aggregate_seeds(group[column].tolist())
+            record[column], record[f"{column}_sd"], record["seeds"] = agg.mean, agg.sd, agg.n
+        out.append(record)
+    return pd.DataFrame(out, columns=SEED_COLUMNS)
 
 
 def format_matrix(matrix: np.ndarray, datasets: list[str], metric: str) -> str:

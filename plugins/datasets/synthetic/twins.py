@@ -1,4 +1,4 @@
-"""The six synthetic twins and their :class:`~uncle_bench.interfaces.DatasetAdapter` classes.
+"""The six synthetic twins and their :class:`~uncle_bench.api.DatasetAdapter` classes.
 
 A twin renders procedural scenes that copy one real dataset's stored aspect ratio, intrinsics
 (scaled from the real calibration), depth range, sensor pattern, ground-truth density and look;
@@ -19,8 +19,16 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 import torch
+from pydantic import Field, StrictInt
 
-from uncle_bench.api import DatasetAdapter, EvalProtocol, EvalSample, Setting, TrainSample
+from uncle_bench.api import (
+    DatasetAdapter,
+    EvalProtocol,
+    EvalSample,
+    Options,
+    Setting,
+    TrainSample,
+)
 
 from . import cache, scenes, sensors
 from .render import render
@@ -355,11 +363,33 @@ _INT_OPTIONS = {
 }
 
 
-class SyntheticTwin(DatasetAdapter):
-    """Base class of the synthetic twins (see the module docstring). Options: ``height``,
-    ``width`` (pixels; giving one derives the other from the real aspect ratio), ``num_train``
-    (default 384), ``num_eval`` (default 64), ``seed`` (default 0)."""
+class SyntheticOptions(Options):
+    """Options of a synthetic twin (``data.datasets.NAME.options``, or ``data.common_options``)."""
 
+    height: StrictInt | None = Field(
+        None, ge=8, le=4096,
+        description="image height in pixels (default: the twin's; width alone derives it from "
+        "the real aspect ratio)",
+    )
+    width: StrictInt | None = Field(
+        None, ge=8, le=4096,
+        description="image width in pixels (default: the twin's; height alone derives it)",
+    )
+    num_train: StrictInt | None = Field(None, ge=1, le=1_000_000,
+                                        description="training triplets (default 384)")
+    num_eval: StrictInt | None = Field(None, ge=1, le=1_000_000,
+                                       description="evaluation frames (default 64)")
+    seed: StrictInt | None = Field(None, ge=0, le=2**32 - 1,
+                                   description="seed of the procedural scenes (default 0)")
+
+
+class SyntheticTwin(DatasetAdapter):
+    """Base class of the synthetic twins (see the module docstring). Options
+    (:class:`SyntheticOptions`): ``height``, ``width`` (pixels; giving one derives the other from
+    the real aspect ratio), ``num_train`` (default 384), ``num_eval`` (default 64), ``seed``
+    (default 0)."""
+
+    Options = SyntheticOptions
     spec: ClassVar[TwinSpec]
     DEFAULT_NUM_TRAIN: ClassVar[int] = 384
     DEFAULT_NUM_EVAL: ClassVar[int] = 64

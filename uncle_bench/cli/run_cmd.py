@@ -1,0 +1,94 @@
+"""``uncle-bench run``: one run through a sequence (or ``--resume`` of a stored one), over
+:func:`uncle_bench.engine.runner.run_sequence` and :func:`~uncle_bench.engine.runner.resume_run`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable, List, Optional
+
+import typer
+
+from uncle_bench.cli.common import DEFAULT_DB, DEFAULT_WORKDIR, fail
+from uncle_bench.core.registry import PluginError
+from uncle_bench.engine.config import ConfigError, build_config
+
+__all__ = ["run", "run_overrides"]
+
+#: what a failed run reports as one ``error:`` line (exit code 2)
+RUN_ERRORS = (ConfigError, PluginError, ValueError, FileNotFoundError, RuntimeError)
+
+
+def run_overrides(
+    model: str | None = None,
+    strategy: str | None = None,
+    sequence: str | None = None,
+    seed: int | None = None,
+    device: str | None = None,
+) -> dict:
+    """The config overrides the ``run`` options stand for (what :func:`build_config` takes)."""
+    overrides: dict = {}
+    if model:
+        overrides["model"] = {"name": model}
+    if strategy:
+        overrides["strategy"] = {"name": strategy}
+    if sequence:
+        overrides["sequence"] = sequence
+    if seed is not None:
+        overrides["seed"] = seed
+    if device:
+        overrides["device"] = device
+    return overrides
+
+
+def _progress(quiet: bool) -> Callable | None:
+    if quiet:
+        return None
+    from tqdm import tqdm
+
+    return lambda it=None, **kw: tqdm(it, leave=True, dynamic_ncols=True, **kw)
+
+
+def _print_result(result, db: str) -> None:
+    from uncle_bench.evaluation.specs import METRICS
+    from uncle_bench.reporting.tables import format_matrix, format_summary
+
+    typer.echo("")
+    for metric in METRICS:
+        typer.echo(format_matrix(result.matrices[metric], result.datasets, metric))
+        typer.echo("")
+    typer.echo(format_summary(result.summary))
+    typer.echo(f"\nrun {result.run_id} written to {db} in {result.wall_time_s:.1f} s")
+
+
+def run(
+    model: Optional[str] = typer.Option(None, "--model", help="registered model name"),
+    strategy: Optional[str] = typer.Option(None, "--strategy", help="registered strategy name"),
+    sequence: Optional[str] = typer.Option(None, "--sequence", help="registered sequence name"),
+    preset: Optional[str] = typer.Option(None, "--preset", help="smoke | quick | paper"),
+    config: Optional[Path] = typer.Option(None, "--config", help="YAML or JSON config file"),
+    seed: Optional[int] = typer.Option(None, "--seed"),
+    db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL or SQLite file path"),
+    workdir: Path = typer.Option(Path(DEFAULT_WORKDIR), "--workdir", help="checkpoints go here"),
+    device: Optional[str] = typer.Option(None, "--device", help="cpu | cuda | auto"),
+    set_items: List[str] = typer.Option([], "--set", help="override, e.g. train.batch_size=8"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bars"),
+    resume: Optional[str] = typer.Option(
+        None, "--resume", help="continue this run id after its last finished stage"
+    ),
+) -> None:
+    """Train a model through a sequence and evaluate after every stage."""
+    from uncle_bench.engine.runner import resume_run, run_sequence
+
+    overrides = run_overrides(model, strategy, sequence, seed, device)
+    if resume and (overrides or config or preset or set_items):
+        fail("--resume takes the run's stored configuration; drop the other run options")
+    progress = _progress(quiet)
+    try:
+        if resume:
+            result = resume_run(resume, db_url=db, workdir=workdir, progress=progress, echo=typer.echo)
+        else:
+            cfg = build_config(preset=preset, config_file=config, overrides=overrides, set_items=set_items)
+            result = run_sequence(cfg, db_url=db, workdir=workdir, progress=progress, echo=typer.echo)
+    except RUN_ERRORS as exc:
+        fail(str(exc))
+    _print_result(result, db)
