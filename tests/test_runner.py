@@ -106,8 +106,9 @@ def test_bad_model_options_and_strategy_params_fail_naming_the_field_before_data
 
 def test_stage_one_can_start_from_a_checkpoint(tmp_path, registry):
     first = run_sequence(smoke(), db_url=str(tmp_path / "a.sqlite"), workdir=tmp_path / "w", registry=registry)
-    ckpt = ResultStore(str(tmp_path / "a.sqlite")).stages(first.run_id)[3]["checkpoint"]
-    cfg = smoke(model={"name": "scaffold-unet", "checkpoint": ckpt})
+    stored = ResultStore(str(tmp_path / "a.sqlite")).stages(first.run_id)[3]["checkpoint"]
+    assert stored == f"runs/{first.run_id}/stage-3.pt"  # relative to the workdir
+    cfg = smoke(model={"name": "scaffold-unet", "checkpoint": str(tmp_path / "w" / stored)})
     cont = run_sequence(cfg, db_url=str(tmp_path / "b.sqlite"), workdir=tmp_path / "w", registry=registry)
     # the untrained row of the continued run is the final row of the first run
     np.testing.assert_allclose(cont.matrices["mae"][0], first.matrices["mae"][3], rtol=1e-6)

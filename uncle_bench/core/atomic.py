@@ -2,13 +2,42 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import shutil
 import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
+
+
+class InsufficientSpaceError(OSError):
+    """Not enough free disk space for a write; the message names the path and the bytes."""
+
+
+#: kept free beyond the file itself when checking space before a write
+SPACE_MARGIN_BYTES = 1 << 20
+
+
+def ensure_free_space(path: str | os.PathLike, nbytes: int) -> None:
+    """Raise :class:`InsufficientSpaceError` unless ``path``'s file system has ``nbytes`` (plus a
+    1 MiB margin) free."""
+    folder = Path(path).parent
+    folder.mkdir(parents=True, exist_ok=True)
+    free = shutil.disk_usage(folder).free
+    if free < nbytes + SPACE_MARGIN_BYTES:
+        raise InsufficientSpaceError(
+            errno.ENOSPC,
+            f"{path}: not enough free disk space: {nbytes} bytes needed, {free} free",
+        )
+
+
+def temporary_files(path: str | os.PathLike) -> list[Path]:
+    """The temporary files an interrupted atomic write of ``path`` may have left."""
+    path = Path(path)
+    return sorted(path.parent.glob(f".{path.name}.*.tmp"))
 
 
 def _atomic_replace(path: str | os.PathLike, write) -> None:
@@ -21,6 +50,12 @@ def _atomic_replace(path: str | os.PathLike, write) -> None:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+    except OSError as exc:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        if exc.errno == errno.ENOSPC:
+            raise InsufficientSpaceError(errno.ENOSPC, f"{path}: the disk is full") from None
+        raise
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -32,7 +67,11 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
     _atomic_replace(path, lambda fh: torch.save(obj, fh))
 
 
-def atomic_write_bytes(data: bytes, path: str | os.PathLike) -> None:
+def atomic_write_bytes(data: bytes, path: str | os.PathLike, *, check_space: bool = False) -> None:
+    """Write ``data`` to ``path`` atomically; with ``check_space``, fail first (naming the path
+    and the bytes needed) when the disk has not enough room."""
+    if check_space:
+        ensure_free_space(path, len(data))
     _atomic_replace(path, lambda fh: fh.write(data))
 
 

@@ -15,6 +15,7 @@ Two kinds of file, each a ``torch.save`` dict written atomically (:mod:`uncle_be
 
 from __future__ import annotations
 
+import io
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,7 +23,7 @@ from typing import Any, Mapping
 
 import torch
 
-from uncle_bench.core.atomic import atomic_torch_save
+from uncle_bench.core.atomic import atomic_torch_save, atomic_write_bytes
 
 __all__ = [
     "CheckpointError",
@@ -162,8 +163,12 @@ class StageCheckpoint:
 
 
 def save_stage_checkpoint(checkpoint: StageCheckpoint, path: str | os.PathLike) -> None:
-    """Write ``checkpoint`` atomically to ``path``."""
-    atomic_torch_save(checkpoint.to_payload(), path)
+    """Write ``checkpoint`` atomically to ``path``: serialised in memory first, then the free
+    space is checked (:class:`~uncle_bench.core.atomic.InsufficientSpaceError` names the path and
+    the bytes needed) and the bytes are written; a failed write leaves no temporary file."""
+    buffer = io.BytesIO()
+    torch.save(checkpoint.to_payload(), buffer)
+    atomic_write_bytes(buffer.getvalue(), path, check_space=True)
 
 
 _REQUIRED = ("stage", "stage_key", "model_name", "model", "optimizer", "strategy", "rng")

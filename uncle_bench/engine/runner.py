@@ -20,6 +20,7 @@ RNG, the batch stream's position) and its ``state_dict()`` is what a stage check
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,6 +46,7 @@ from uncle_bench.core.interfaces import (
 from uncle_bench.core.loader import get_registry
 from uncle_bench.core.registry import Registries
 from uncle_bench.core.seeding import derive_seed, rng_state, seed_everything, set_rng_state
+from uncle_bench.engine import interrupts
 from uncle_bench.engine.build import (
     build_adapters,
     build_model,
@@ -55,6 +57,7 @@ from uncle_bench.engine.build import (
 )
 from uncle_bench.engine.config import RunConfig
 from uncle_bench.engine.identity import stage_key, untrained_key
+from uncle_bench.engine.lease import Lease
 from uncle_bench.engine.optim import adam, lr_at_step, make_optimizer
 from uncle_bench.engine.stream import BatchStream, make_batch, resolve_crop
 from uncle_bench.engine.training import StageLog, train_stage
@@ -63,7 +66,7 @@ from uncle_bench.evaluation.errors import evaluate
 from uncle_bench.evaluation.specs import METRICS, UNITS
 from uncle_bench.ops.losses import unsupervised_loss
 from uncle_bench.results.matrix import result_matrices
-from uncle_bench.results.store import ResultRow, ResultStore
+from uncle_bench.results.store import LeaseError, ResultRow, ResultStore
 
 __all__ = [
     "RunResult",
@@ -132,6 +135,7 @@ class RunState:
     stage_keys: list[str] = field(default_factory=list)
     done_stages: dict[int, dict] = field(default_factory=dict)
     stream: BatchStream | None = None
+    lease: Lease | None = None
     started: float = field(default_factory=time.perf_counter)
 
     @property
@@ -195,8 +199,43 @@ def _build(config: RunConfig, registry: Registries, device: torch.device, workdi
                     echo, progress, hooks)
 
 
+def _check_workdir(workdir: Path) -> None:
+    """The workdir must be a writable folder (checked before any run row is written)."""
+    if workdir.exists() and not workdir.is_dir():
+        raise ValueError(f"--workdir {workdir}: is a file, expected a folder for checkpoints")
+    try:
+        (workdir / "runs").mkdir(parents=True, exist_ok=True)
+        probe = workdir / "runs" / f".write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ValueError(f"--workdir {workdir}: cannot write there ({exc.strerror or exc})") from None
+
+
+def _checkpoint_path(run: RunState, stage: int) -> Path:
+    """Where stage ``stage``'s checkpoint is: its stored path relative to the workdir (older runs
+    stored it relative to the working directory, or absolute), else the workdir's layout."""
+    stored = run.done_stages[stage]["checkpoint"] or ""
+    default = run.workdir / "runs" / run.run_id / f"stage-{stage}.pt"
+    if not stored:
+        candidates = [default]
+    elif Path(stored).is_absolute():
+        candidates = [Path(stored), default]
+    else:
+        candidates = [run.workdir / stored, default, Path(stored)]
+    for path in candidates:
+        if path.is_file():
+            return path
+    tried = ", ".join(dict.fromkeys(str(c) for c in candidates))
+    raise FileNotFoundError(
+        f"run {run.run_id}: checkpoint of stage {stage} not found (looked at {tried}); "
+        "pass the run's --workdir"
+    )
+
+
 def _open_run(run: RunState, resume_id: str | None) -> None:
-    """Create the run row, or reopen ``resume_id`` and read its finished stages."""
+    """Create the run row, or reopen ``resume_id``; then take its lease (which marks it
+    ``running``). Everything that can fail is checked before the lease is taken."""
     config, store = run.config, run.store
     if resume_id is None:
         run.run_id = store.create_run(
@@ -213,23 +252,27 @@ def _open_run(run: RunState, resume_id: str | None) -> None:
             device=describe_device(run.device),
             plugins=plugin_provenance(run.registry, config, run.names),
         )
-        return
-    run.run_id = resume_id
-    run.done_stages = {s["stage"]: s for s in store.stages(resume_id)}
-    store.mark_running(resume_id)
+    else:
+        run.run_id = resume_id
+        run.done_stages = {s["stage"]: s for s in store.stages(resume_id)}
+        trained = sorted(k for k in run.done_stages if k >= 1)
+        if trained and trained != list(range(1, trained[-1] + 1)):
+            raise ValueError(f"run {resume_id}: finished stages {trained} are not contiguous")
+        if trained:
+            _checkpoint_path(run, trained[-1])
+    run.lease = Lease(store, run.run_id).acquire()
 
 
 def _restore(run: RunState) -> None:
-    """Load the checkpoint of the last finished stage, if any."""
+    """Load the checkpoint of the last finished stage, if any; remove temporary files an
+    interrupted checkpoint write left (the lease guarantees no live writer)."""
+    for tmp in run.run_dir.glob(".stage-*.pt.*.tmp"):
+        tmp.unlink(missing_ok=True)
     trained = sorted(k for k in run.done_stages if k >= 1)
     if not trained:
         return
     last = trained[-1]
-    if trained != list(range(1, last + 1)):
-        raise ValueError(f"run {run.run_id}: finished stages {trained} are not contiguous")
-    path = run.done_stages[last]["checkpoint"]
-    if not path or not Path(path).is_file():
-        raise FileNotFoundError(f"run {run.run_id}: checkpoint of stage {last} not found at {path}")
+    path = _checkpoint_path(run, last)
     run.load_state_dict(load_stage_checkpoint(path, map_location=run.device))
     run.stage_keys = [run.done_stages[k]["stage_key"] for k in trained]
     run.echo(f"resuming after stage {last} from {path}")
@@ -248,13 +291,22 @@ def setup(config: RunConfig, *, db_url: str, workdir: str | Path, registry: Regi
     for adapter in run.adapters:
         run.echo(f"preparing dataset {adapter.name}")
         adapter.prepare()
+    _check_workdir(run.workdir)
     run.store = ResultStore(db_url)
-    _open_run(run, resume_id)
-    run.run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        _open_run(run, resume_id)
+        run.run_dir.mkdir(parents=True, exist_ok=True)
+    except BaseException:
+        _close(run, None)
+        raise
     run.echo(f"run {run.run_id}: {config.model.name} / {config.strategy.name} on "
              f"{' -> '.join(run.names)}")
-    _restore(run)
-    run.hooks.after_setup(run)
+    try:
+        _restore(run)
+        run.hooks.after_setup(run)
+    except BaseException:
+        _close(run, "failed")
+        raise
     return run
 
 
@@ -289,8 +341,10 @@ def evaluate_untrained(run: RunState) -> None:
         return
     t0 = time.perf_counter()
     rows = evaluate_all(run)
+    _check_lease(run)
     run.store.write_stage(run.run_id, 0, None, rows, stage_key=untrained_key(run.config), steps=0,
-                          wall_time_s=time.perf_counter() - t0)
+                          wall_time_s=time.perf_counter() - t0,
+                          lease_owner=run.lease.owner if run.lease else None)
     run.hooks.after_evaluate(run, 0, rows)
 
 
@@ -347,14 +401,17 @@ def run_stage(run: RunState, k: int) -> None:
     run.hooks.before_stage(run, k)
     run.strategy.before_stage(ctx)
     log = train_stage(run.model, run.strategy, ctx, run.stream, run.optimizer, config.train,
-                      run.progress)
+                      run.progress, should_stop=interrupts.check)
     run.strategy.after_stage(ctx)
     run.stage, run.stage_key = k, key
     run.hooks.after_stage(run, k, log)
     checkpoint = _save(run, k, log)
     rows = evaluate_all(run)
+    _check_lease(run)
     run.store.write_stage(run.run_id, k, adapter.name, rows, stage_key=key, steps=log.steps,
-                          wall_time_s=time.perf_counter() - t0, checkpoint=str(checkpoint))
+                          wall_time_s=time.perf_counter() - t0,
+                          checkpoint=checkpoint.relative_to(run.workdir).as_posix(),
+                          lease_owner=run.lease.owner if run.lease else None)
     run.stage_keys.append(key)
     run.hooks.after_evaluate(run, k, rows)
     mae = {r.eval_dataset: r.value for r in rows if r.metric == "mae"}
@@ -366,34 +423,65 @@ def run_stage(run: RunState, k: int) -> None:
 # --------------------------------------------------------------------------------------------
 
 
-def finish(run: RunState, status: str) -> RunResult:
-    """Phase ``finish``: record ``status`` and the wall time; read the matrices back."""
-    run.store.finish_run(run.run_id, status, time.perf_counter() - run.started)
-    run.hooks.after_run(run, status)
-    matrices = result_matrices(run.store.long_rows(run.run_id), run.names)
+def _check_lease(run: RunState) -> None:
+    if run.lease is not None and run.lease.lost:
+        raise LeaseError(f"run {run.run_id}: another process took over the lease; this process "
+                         "stops without writing")
+
+
+def _close(run: RunState, status: str | None) -> None:
+    """Record ``status`` (``None``: leave the run as it is), release the lease, close the store."""
+    try:
+        if run.lease is not None:
+            run.lease.stop()
+            if status is not None and not run.lease.lost:
+                run.store.finish_run(run.run_id, status, time.perf_counter() - run.started,
+                                     lease_owner=run.lease.owner)
+            elif not run.lease.lost:
+                run.store.release_lease(run.run_id, run.lease.owner)
+    finally:
+        run.store.close()
+
+
+def _result(run_id: str, names: list[str], rows: list[dict], wall_time_s: float,
+            stage_keys: list[str]) -> RunResult:
+    matrices = result_matrices(rows, names)
     summary = {m: summarize(matrices[m][1:]) for m in METRICS}
-    return RunResult(run.run_id, run.names, matrices, summary,
-                     time.perf_counter() - run.started, list(run.stage_keys))
+    return RunResult(run_id, names, matrices, summary, wall_time_s, stage_keys)
+
+
+def finish(run: RunState, status: str) -> RunResult:
+    """Phase ``finish``: record ``status`` (adding this session's wall time), release the lease,
+    and read the matrices back."""
+    rows = run.store.long_rows(run.run_id)
+    run.hooks.after_run(run, status)
+    _close(run, status)
+    return _result(run.run_id, run.names, rows, time.perf_counter() - run.started,
+                   list(run.stage_keys))
 
 
 def execute(run: RunState) -> RunResult:
-    """Every phase after setup; the run ends ``complete`` or, on any error, ``failed``."""
-    status = "failed"
+    """Every phase after setup. The run ends ``complete``; ``interrupted`` on SIGINT/SIGTERM
+    (:class:`~uncle_bench.engine.interrupts.RunInterrupted` is raised after the status is
+    written); ``failed`` on any other error. A process that lost its lease changes nothing."""
     try:
-        evaluate_untrained(run)
-        for k in range(run.stage + 1, len(run.adapters) + 1):
-            run_stage(run, k)
-        status = "complete"
-    finally:
-        if status != "complete":
-            try:
-                run.store.finish_run(run.run_id, status, time.perf_counter() - run.started)
-            finally:
-                run.store.close()
-    try:
-        return finish(run, status)
-    finally:
-        run.store.close()
+        with interrupts.handle_signals():
+            evaluate_untrained(run)
+            for k in range(run.stage + 1, len(run.adapters) + 1):
+                interrupts.check()
+                run_stage(run, k)
+    except interrupts.RunInterrupted:
+        run.hooks.after_run(run, "interrupted")
+        _close(run, "interrupted")
+        raise
+    except LeaseError:
+        _close(run, None)
+        raise
+    except BaseException:
+        run.hooks.after_run(run, "failed")
+        _close(run, "failed")
+        raise
+    return finish(run, "complete")
 
 
 def run_sequence(config: RunConfig, *, db_url: str, workdir: str | Path,
@@ -419,8 +507,18 @@ def resume_run(run_id: str, *, db_url: str, workdir: str | Path,
     finally:
         store.close()
     if run_id not in runs:
-        raise ValueError(f"no run {run_id!r} in {db_url}")
-    config = RunConfig.model_validate(runs[run_id]["config"])
+        raise ValueError(f"run {run_id!r} not found in {db_url}")
+    stored = runs[run_id]
+    if stored["status"] == "complete":
+        (echo or (lambda _m: None))(f"run {run_id} is already complete; nothing to resume")
+        store = ResultStore(db_url)
+        try:
+            rows, stages = store.long_rows(run_id), store.stages(run_id)
+        finally:
+            store.close()
+        return _result(run_id, list(stored["datasets"]), rows, stored["wall_time_s"] or 0.0,
+                       [st["stage_key"] for st in stages if st["stage"] >= 1])
+    config = RunConfig.model_validate(stored["config"])
     run = setup(config, db_url=db_url, workdir=workdir, registry=registry, progress=progress,
                 echo=echo, hooks=hooks, resume_id=run_id)
     return execute(run)

@@ -109,11 +109,13 @@ def train_stage(
     train: TrainConfig,
     progress: Callable | None = None,
     start_step: int = 0,
+    should_stop: Callable[[], None] | None = None,
 ) -> StageLog:
     """Run optimizer steps ``start_step..`` of one stage; returns the loss read-outs.
 
     The stream must stand at ``start_step`` (a fresh stream at 0, or one restored with
-    ``BatchStream.load_state_dict``)."""
+    ``BatchStream.load_state_dict``). ``should_stop()`` is called after every step and may raise
+    to end the stage there (SIGINT/SIGTERM, :mod:`uncle_bench.engine.interrupts`)."""
     n_steps = total_steps(train, stream.steps_per_epoch)
     log = StageLog()
     model.train()
@@ -135,6 +137,8 @@ def train_stage(
             log.loss_history.append((step + 1, values))
             bar.set_postfix(loss=f"{values['total']:.4f}")
             running, since = {}, 0
+        if should_stop is not None:
+            should_stop()
     bar.close()
     log.steps = n_steps - start_step
     return log

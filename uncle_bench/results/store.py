@@ -15,6 +15,8 @@ transaction, so a crash leaves whole stages or nothing.
 from __future__ import annotations
 
 import datetime as dt
+import os
+import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,9 +32,35 @@ from sqlalchemy import (
     UniqueConstraint,
     create_engine,
     event,
+    inspect,
+    or_,
     select,
+    text,
+    update,
 )
+from sqlalchemy.engine import make_url
+from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError, OperationalError
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column
+
+
+def _aware(t: dt.datetime | None) -> dt.datetime:
+    """SQLite returns naive datetimes for timezone-aware columns: they are UTC."""
+    if t is None:
+        return dt.datetime.fromtimestamp(0, dt.timezone.utc)
+    return t if t.tzinfo is not None else t.replace(tzinfo=dt.timezone.utc)
+
+
+def _reason(exc: DBAPIError) -> str:
+    text_ = str(exc.orig)
+    hints = {
+        "file is not a database": "the file is not an SQLite database",
+        "unable to open database file": "cannot open the database file (read-only or missing folder?)",
+        "readonly database": "the database is read-only",
+    }
+    for key, hint in hints.items():
+        if key in text_:
+            return hint
+    return text_.splitlines()[0] if text_ else type(exc.orig).__name__
 
 
 class Base(DeclarativeBase):
@@ -63,6 +91,9 @@ class Run(Base):
     device: Mapped[str] = mapped_column(String(64))
     plugins: Mapped[list] = mapped_column(JSON)
     wall_time_s: Mapped[float | None] = mapped_column(Float, nullable=True)
+    #: who executes the run now (``host:pid:token``) and when it last said so (see :class:`Lease`)
+    lease_owner: Mapped[str | None] = mapped_column(String(128), nullable=True)
+    lease_heartbeat: Mapped[dt.datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
 
 
 class StageRow(Base):
@@ -117,24 +148,115 @@ def normalize_url(url_or_path: str) -> str:
     return f"sqlite:///{Path(url_or_path).expanduser().resolve()}"
 
 
+#: columns added after the first release, with their SQL type: added to an older database on open
+_MIGRATIONS = {"runs": {"lease_owner": "VARCHAR(128)", "lease_heartbeat": "TIMESTAMP"}}
+#: run states: a run is ``running`` while a process holds its lease
+STATUSES = ("running", "complete", "failed", "interrupted")
+
+
+class StoreError(ValueError):
+    """The results database cannot be opened or used; the message names the URL and the cause."""
+
+
+class LeaseError(StoreError):
+    """Another process holds (or took over) the lease of a run."""
+
+
+def _sqlite_path(url: str) -> Path | None:
+    return Path(url[len("sqlite:///"):]) if url.startswith("sqlite:///") else None
+
+
+def _check_sqlite_path(path: Path, shown: str) -> None:
+    if path.is_dir():
+        raise StoreError(f"--db {shown}: is a directory, expected an SQLite file path")
+    parent = path.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StoreError(f"--db {shown}: cannot create folder {parent} ({exc.strerror})") from None
+    if not path.exists() and not os.access(parent, os.W_OK):
+        raise StoreError(f"--db {shown}: folder {parent} is not writable")
+    if path.exists() and not os.access(path, os.R_OK | os.W_OK):
+        raise StoreError(f"--db {shown}: the file is not readable and writable")
+
+
+def _engine(url: str, shown: str):
+    try:
+        make_url(url)
+    except ArgumentError:
+        raise StoreError(
+            f"--db {shown}: not a database URL (expected a file path, sqlite:///PATH or "
+            "dialect+driver://user@host/name)"
+        ) from None
+    connect_args = {"timeout": 60} if url.startswith("sqlite") else {}
+    try:
+        return create_engine(url, future=True, connect_args=connect_args)
+    except NoSuchModuleError:
+        raise StoreError(
+            f"--db {shown}: unknown database type {make_url(url).drivername!r} (expected sqlite, "
+            "postgresql, mysql, ... as SQLAlchemy names them)"
+        ) from None
+    except ModuleNotFoundError as exc:
+        raise StoreError(
+            f"--db {shown}: the database driver {exc.name!r} is not installed "
+            f"(pip install {exc.name})"
+        ) from None
+
+
 class ResultStore:
-    """Single, transactional writer (and reader) of the results database."""
+    """Single, transactional writer (and reader) of the results database.
+
+    Opening is safe under concurrent first use: SQLite runs in WAL mode with a 60 s busy timeout,
+    and creating the schema tolerates another process creating it at the same moment. Columns
+    added since a database was made are added on open (:data:`_MIGRATIONS`).
+    """
 
     def __init__(self, url: str):
+        self.shown = url
         self.url = normalize_url(url)
-        if self.url.startswith("sqlite:///"):
-            Path(self.url[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
-        self.engine = create_engine(self.url, future=True)
+        path = _sqlite_path(self.url)
+        if path is not None:
+            _check_sqlite_path(path, url)
+        self.engine = _engine(self.url, url)
         if self.engine.dialect.name == "sqlite":
 
             @event.listens_for(self.engine, "connect")
             def _pragmas(dbapi_conn, _record):  # pragma: no cover - trivial
                 cur = dbapi_conn.cursor()
+                cur.execute("PRAGMA busy_timeout=60000")
                 cur.execute("PRAGMA foreign_keys=ON")
                 cur.execute("PRAGMA journal_mode=WAL")
                 cur.close()
 
-        Base.metadata.create_all(self.engine)
+        try:
+            self._create_schema()
+        except DBAPIError as exc:
+            self.engine.dispose()
+            raise StoreError(f"--db {url}: {_reason(exc)}") from None
+
+    def _create_schema(self, attempts: int = 5) -> None:
+        for attempt in range(attempts):
+            try:
+                Base.metadata.create_all(self.engine)
+                self._migrate()
+                return
+            except OperationalError as exc:  # another process created a table in between
+                if "already exists" not in str(exc.orig) or attempt == attempts - 1:
+                    raise
+                time.sleep(0.05 * (attempt + 1))
+
+    def _migrate(self) -> None:
+        inspector = inspect(self.engine)
+        for table, columns in _MIGRATIONS.items():
+            have = {c["name"] for c in inspector.get_columns(table)}
+            for name, sql_type in columns.items():
+                if name not in have:
+                    try:
+                        with self.engine.begin() as conn:
+                            conn.execute(text(f"ALTER TABLE {table} ADD COLUMN {name} {sql_type}"))
+                    except OperationalError as exc:  # added by a concurrent opener
+                        if "duplicate column" not in str(exc.orig).lower():
+                            raise
 
     def close(self) -> None:
         self.engine.dispose()
@@ -158,9 +280,19 @@ class ResultStore:
         steps: int,
         wall_time_s: float,
         checkpoint: str | None = None,
+        lease_owner: str | None = None,
     ) -> None:
-        """Write one stage's result rows and its stage record in one transaction."""
+        """Write one stage's result rows and its stage record in one transaction; with
+        ``lease_owner``, only while that owner holds the run's lease (else :class:`LeaseError`)."""
         with Session(self.engine) as session, session.begin():
+            if lease_owner is not None:
+                run = session.get(Run, run_id)
+                if run is None or run.lease_owner != lease_owner:
+                    holder = None if run is None else run.lease_owner
+                    raise LeaseError(
+                        f"run {run_id}: the lease was taken over by {holder}; stage {stage} of "
+                        "this process is not written"
+                    )
             session.add(
                 StageRow(
                     run_id=run_id,
@@ -187,22 +319,81 @@ class ResultStore:
                     )
                 )
 
-    def finish_run(self, run_id: str, status: str, wall_time_s: float) -> None:
+    def finish_run(self, run_id: str, status: str, wall_time_s: float,
+                   lease_owner: str | None = None) -> None:
+        """Record ``status`` and add ``wall_time_s`` (this session's) to the run's wall time; with
+        ``lease_owner``, only while that owner holds the lease, which is then released."""
+        if status not in STATUSES:
+            raise ValueError(f"unknown run status {status!r}; expected one of {STATUSES}")
         with Session(self.engine) as session, session.begin():
             run = session.get(Run, run_id)
             if run is None:
-                raise KeyError(f"no run {run_id!r} in {self.url}")
+                raise KeyError(f"no run {run_id!r} in {self.shown}")
+            if lease_owner is not None and run.lease_owner != lease_owner:
+                raise LeaseError(
+                    f"run {run_id}: the lease was taken over by {run.lease_owner}; this process "
+                    "leaves the run as that process records it"
+                )
             run.status = status
-            run.wall_time_s = wall_time_s
+            run.wall_time_s = (run.wall_time_s or 0.0) + wall_time_s
             run.finished_at = _now()
+            run.lease_owner, run.lease_heartbeat = None, None
 
     def mark_running(self, run_id: str) -> None:
-        """Set a run back to ``running`` (on resume)."""
+        """Set a run back to ``running`` (use :meth:`acquire_lease`, which also does this)."""
         with Session(self.engine) as session, session.begin():
             run = session.get(Run, run_id)
             if run is None:
-                raise KeyError(f"no run {run_id!r} in {self.url}")
+                raise KeyError(f"no run {run_id!r} in {self.shown}")
             run.status = "running"
+
+    # -- leases -------------------------------------------------------------------------------
+
+    def acquire_lease(self, run_id: str, owner: str, stale_after_s: float) -> None:
+        """Take the lease of ``run_id`` for ``owner`` and mark it ``running``, atomically: only
+        if no one holds it, or its holder's heartbeat is older than ``stale_after_s`` (a crashed
+        process). Raises :class:`LeaseError` naming the holder otherwise."""
+        now = _now()
+        stale = now - dt.timedelta(seconds=stale_after_s)
+        with self.engine.begin() as conn:
+            done = conn.execute(
+                update(Run)
+                .where(Run.id == run_id)
+                .where(or_(Run.lease_owner.is_(None), Run.lease_owner == owner,
+                           Run.lease_heartbeat.is_(None), Run.lease_heartbeat < stale))
+                .values(lease_owner=owner, lease_heartbeat=now, status="running")
+            ).rowcount
+        if done == 1:
+            return
+        run = self.run(run_id)
+        if run is None:
+            raise KeyError(f"no run {run_id!r} in {self.shown}")
+        age = (now - _aware(run["lease_heartbeat"])).total_seconds()
+        raise LeaseError(
+            f"run {run_id} is being executed by {run['lease_owner']} (last heartbeat {age:.0f} s "
+            f"ago); wait for it to finish or stop it. A lease without a heartbeat for "
+            f"{stale_after_s:.0f} s is taken over."
+        )
+
+    def heartbeat(self, run_id: str, owner: str) -> bool:
+        """Renew ``owner``'s lease; ``False`` when another process has taken it over."""
+        with self.engine.begin() as conn:
+            done = conn.execute(
+                update(Run).where(Run.id == run_id).where(Run.lease_owner == owner)
+                .values(lease_heartbeat=_now())
+            ).rowcount
+        return done == 1
+
+    def release_lease(self, run_id: str, owner: str) -> None:
+        with self.engine.begin() as conn:
+            conn.execute(update(Run).where(Run.id == run_id).where(Run.lease_owner == owner)
+                         .values(lease_owner=None, lease_heartbeat=None))
+
+    def run(self, run_id: str) -> dict[str, Any] | None:
+        """One run's row, or ``None``."""
+        with Session(self.engine) as session:
+            r = session.get(Run, run_id)
+            return None if r is None else {c.name: getattr(r, c.name) for c in Run.__table__.columns}
 
     # -- reading ------------------------------------------------------------------------------
 
