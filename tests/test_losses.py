@@ -256,3 +256,157 @@ def test_given_poses_replace_the_pose_network():
     assert all(p.grad is None for p in model.pose_parameters())
     with pytest.raises(ValueError, match="pose_source"):
         unsupervised_loss(model, batch, pose_source="odometry")
+
+
+# ------------------------------------------------------------------------------------------------
+# image validity, loss variants (the family formulas themselves: tests/test_official_losses.py)
+# ------------------------------------------------------------------------------------------------
+
+
+def test_batch_carries_image_validity_through_collate_to_slice_and_crop():
+    from uncle_bench.core.samples import collate, crop_batch, slice_batch
+    from uncle_bench.interfaces import TrainSample
+
+    g = torch.Generator().manual_seed(0)
+
+    def sample(validity=None):
+        image = torch.rand(3, 6, 8, generator=g)
+        return TrainSample(image, image, image, torch.rand(1, 6, 8, generator=g), torch.eye(3),
+                           image_validity=validity)
+
+    assert collate([sample(), sample()]).image_validity is None  # no sample carries one
+    padded = torch.ones(1, 6, 8)
+    padded[..., 6:] = 0
+    batch = collate([sample(), sample(padded)])  # a sample without one counts as all ones
+    assert batch.image_validity.shape == (2, 1, 6, 8)
+    assert torch.equal(batch.image_validity[0], torch.ones(1, 6, 8))
+    assert torch.equal(batch.image_validity[1], padded)
+    assert torch.equal(slice_batch(batch, 1, 2).image_validity, padded[None])
+    assert torch.equal(batch.to("cpu").image_validity, batch.image_validity)
+    cropped = crop_batch(batch, (4, 4), [0, 4], 2)
+    assert torch.equal(cropped.image_validity[1], padded[:, 2:6, 4:8])
+    assert crop_batch(collate([sample(), sample()]), (4, 4), [0, 0], 0).image_validity is None
+
+
+def _padded(batch: Batch) -> torch.Tensor:
+    n, _, h, w = batch.image.shape
+    weight = torch.ones(n, 1, h, w)
+    weight[0, :, :, w - 7 :] = 0
+    weight[1, :, h - 5 :, :] = 0
+    return weight
+
+
+def test_image_validity_weights_colour_and_structure_as_plain_means_in_the_unified_loss():
+    torch.manual_seed(0)
+    model = TinyModel()
+    batch = _batch()
+    identity = torch.eye(4).expand(2, 4, 4).clone()
+    batch.pose_prev, batch.pose_next = identity, identity  # Î = the source frame
+    _, plain, _ = unsupervised_loss(model, batch, pose_source="dataset")
+    batch.image_validity = _padded(batch)
+    _, masked, _ = unsupervised_loss(model, batch, pose_source="dataset")
+    w = batch.image_validity
+    lw = LossWeights()
+    expected_color = sum((w * (batch.image - s).abs()).sum(1).mean() for s in (batch.prev, batch.next))
+    dis = [torch.clamp((1 - ssim(s, batch.image)) / 2, 0, 1) for s in (batch.prev, batch.next)]
+    expected_structure = sum((w * d).sum(1).mean() for d in dis)
+    assert torch.isclose(masked["color"], lw.w_color * expected_color)
+    assert torch.isclose(masked["structure"], lw.w_structure * expected_structure)
+    assert masked["color"] < plain["color"]  # the padded pixels count as 0 in the mean
+    assert torch.equal(masked["sparse_depth"], plain["sparse_depth"])
+    # all-ones weights: the same as none (up to rounding)
+    batch.image_validity = torch.ones_like(w)
+    _, ones, _ = unsupervised_loss(model, batch, pose_source="dataset")
+    for name in ("color", "structure"):
+        assert torch.isclose(ones[name], plain[name], rtol=1e-6)
+
+
+def test_weight_sum_normalisation_and_the_valid_nearest_ssim():
+    g = torch.Generator().manual_seed(4)
+    target, recon = torch.rand(2, 3, 6, 7, generator=g), torch.rand(2, 3, 6, 7, generator=g)
+    weight = torch.ones(2, 1, 6, 7)
+    weight[1, :, :, 3:] = 0
+    diff = (target - recon).abs()
+    expected = torch.stack([(weight[i] * diff[i]).sum() / weight[i].sum() for i in range(2)]).mean()
+    assert torch.isclose(color_loss(target, recon, weight, normalisation="weight_sum"), expected)
+    assert torch.isclose(  # no weight: the plain mean
+        color_loss(target, recon, normalisation="weight_sum"), color_loss(target, recon)
+    )
+    assert ssim(recon, target, padding="valid").shape == (2, 3, 4, 5)
+    valid = torch.clamp((1 - ssim(recon, target, padding="valid")) / 2, 0, 1)
+    resized = F.interpolate(valid, size=(6, 7), mode="nearest")
+    assert torch.isclose(
+        structure_loss(target, recon, weight, padding="valid_nearest", normalisation="weight_sum"),
+        torch.stack([(weight[i] * resized[i]).sum() / weight[i].sum() for i in range(2)]).mean(),
+    )
+    with pytest.raises(ValueError, match="padding"):
+        structure_loss(target, recon, padding="zeros")
+    with pytest.raises(ValueError, match="normalisation"):
+        color_loss(target, recon, normalisation="sum")
+
+
+def test_official_variant_of_a_model_without_one_is_the_unified_loss():
+    from uncle_bench.ops.losses import UNIFIED, LossVariant
+
+    torch.manual_seed(0)
+    model = TinyModel(extra=True)
+    assert not hasattr(model, "official_loss")
+    batch = _batch()
+    torch.manual_seed(1)
+    _, unified, _ = unsupervised_loss(model, batch, LossWeights())
+    torch.manual_seed(1)
+    _, official, _ = unsupervised_loss(model, batch, LossWeights(variant="official"))
+    assert all(torch.equal(unified[k], official[k]) for k in unified)
+    # an explicit variant wins over weights.variant; clamp_sparse_depth= still works
+    batch.sparse_depth[0, 0, :5, :5] = 0
+    batch.sparse_depth[0, 0, 0, 0] = 50.0  # above d_max = 20, isolated (kept by the outlier filter)
+    batch.validity = (batch.sparse_depth > 0).float()
+    _, clamped, _ = unsupervised_loss(model, batch, variant=LossVariant(clamp_sparse_depth=True))
+    _, kwarg, _ = unsupervised_loss(model, batch, clamp_sparse_depth=True, variant=UNIFIED)
+    _, plain, _ = unsupervised_loss(model, batch)
+    assert torch.equal(clamped["sparse_depth"], kwarg["sparse_depth"])
+    assert clamped["sparse_depth"] < plain["sparse_depth"]
+
+
+def test_loss_variant_in_the_config_presets_and_stage_identity():
+    from uncle_bench.engine.config import RunConfig, build_config
+
+    base = {"model": "scaffold-unet", "sequence": "synthetic-nyu_v2-scannet-void"}
+    assert "variant" not in LossWeights().model_dump()  # unified: serialised as before
+    assert LossWeights(variant="official").model_dump()["variant"] == "official"
+    paper = build_config(preset="paper", overrides=base)
+    assert paper.loss.variant == "official" and paper.identity()["loss"]["variant"] == "official"
+    for preset in ("smoke", "quick", None):
+        cfg = build_config(preset=preset, overrides=base)
+        assert cfg.loss.variant == "unified"
+        assert set(cfg.identity()["loss"]) == {"w_color", "w_structure", "w_sparse_depth", "w_smoothness"}
+    unified = build_config(preset="paper", overrides=base, set_items=["loss.variant=unified"])
+    assert unified.hash() != paper.hash()
+    for cfg in (paper, unified):
+        assert RunConfig.model_validate(cfg.model_dump(mode="json")) == cfg
+    with pytest.raises(ValueError, match="variant"):
+        build_config(overrides=base, set_items=["loss.variant=kbnet"])
+
+
+def test_extra_losses_see_the_given_poses_only_when_the_loss_warped_with_them():
+    seen = []
+
+    class Spy(TinyModel):
+        def extra_losses(self, batch, depth):
+            seen.append((batch.pose_prev, batch.pose_next))
+            return {}
+
+    batch = _batch()
+    batch.pose_prev = batch.pose_next = torch.eye(4).expand(2, 4, 4).clone()
+    unsupervised_loss(Spy(), batch)  # pose network
+    unsupervised_loss(Spy(), batch, pose_source="dataset")
+    assert seen[0] == (None, None)
+    assert seen[1][0] is batch.pose_prev and seen[1][1] is batch.pose_next
+    assert batch.pose_prev is not None  # the caller's batch is unchanged
+
+
+def test_an_image_validity_of_another_size_is_an_error():
+    batch = _batch()
+    batch.image_validity = torch.ones(2, 1, 20, 32)
+    with pytest.raises(ValueError, match="image_validity"):
+        unsupervised_loss(TinyModel(), batch)

@@ -21,6 +21,11 @@ from uncle_bench_plugins.models.scaffnet import ScaffNet, load_scaffnet_weights,
 
 BUILDERS = {"voiced": build_voiced, "fusionnet": build_fusionnet, "kbnet": build_kbnet}
 
+# the untrained-prior warning comes when FusionNet's prior is first used; tests that care catch it
+pytestmark = pytest.mark.filterwarnings(
+    "ignore::uncle_bench_plugins.models.fusionnet.ScaffNetInitWarning"
+)
+
 # spec/official-code.md 2.7 (counted by instantiating the official classes)
 OFFICIAL = {
     ("voiced", "indoor"): (10_041_200, 0, 1_587_776),
@@ -269,6 +274,25 @@ def test_voiced_pose_consistency_term():
     )
 
 
+def test_voiced_pose_consistency_uses_the_poses_the_loss_warped_with():
+    """With ``train.pose = "dataset"`` both poses are the dataset's (``g`` and ``g^-1``): the term
+    is 0 and the pose network gets no gradient, as from every other term."""
+    model = build("voiced", w_pose=0.1).train()
+    batch = make_batch(2, 32, 48)
+    g = torch.eye(4).repeat(2, 1, 1)
+    g[:, 0, 3] = 0.05
+    batch.pose_prev, batch.pose_next = g, g.clone()
+    calls = []
+    model.pose_net.register_forward_hook(lambda *args: calls.append(1))
+    total, terms, _ = unsupervised_loss(model, batch, pose_source="dataset")
+    assert calls == [] and terms["pose_consistency"].item() == 0.0
+    total.backward()
+    assert all(p.grad is None for p in model.pose_parameters())
+    # with the pose network, the batch's given poses play no part (the network's are used)
+    _, terms, _ = unsupervised_loss(model, batch)
+    assert len(calls) == 4 and terms["pose_consistency"].item() > 0
+
+
 def test_fusionnet_prior_depth_term_gated_by_colour_loss():
     model = build("fusionnet").train()
     moving = make_batch(2, 32, 48)  # unrelated frames: colour loss ~1 > 0.3, term off
@@ -457,16 +481,65 @@ class _TinyDataset(DatasetAdapter):
         return EvalSample(image, sparse, torch.eye(3) * 20, gt)
 
 
-def test_fusionnet_warns_without_scaffnet_checkpoint_and_seeds_it():
-    with pytest.warns(ScaffNetInitWarning, match="scaffnet_checkpoint"):
+def test_fusionnet_warns_when_an_untrained_scaffnet_is_first_used_and_seeds_it():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ScaffNetInitWarning)  # not when built ...
         a = build_fusionnet("indoor")
-    torch.manual_seed(123)  # the global RNG does not change the seeded prior
-    with pytest.warns(ScaffNetInitWarning):
+        torch.manual_seed(123)  # the global RNG does not change the seeded prior
         b = build_fusionnet("indoor")
     assert all(
         torch.equal(x, y)
         for x, y in zip(a.prior_net.state_dict().values(), b.prior_net.state_dict().values())
     )
+    image, sparse, validity, k = make_inputs(1, 32, 48)
+    with torch.no_grad():
+        with pytest.warns(ScaffNetInitWarning, match="scaffnet_checkpoint"):  # ... when used
+            a.eval().forward_depth(image, sparse, validity, k)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", ScaffNetInitWarning)  # once per model
+            a.forward_depth(image, sparse, validity, k)
+
+
+def _predict_inputs(tmp_path, h=32, w=48):
+    import cv2
+
+    rng = np.random.default_rng(0)
+    rgb = rng.uniform(0, 255, (h, w, 3)).astype(np.uint8)
+    cv2.imwrite(str(tmp_path / "image.png"), rgb)
+    sparse = np.zeros((h, w), np.float32)
+    sparse.flat[rng.choice(h * w, 60, replace=False)] = rng.uniform(0.5, 6, 60)
+    np.save(tmp_path / "sparse.npy", sparse)
+    np.save(tmp_path / "K.npy", np.array([[40.0, 0, w / 2], [0, 40.0, h / 2], [0, 0, 1]], np.float32))
+    return tmp_path / "image.png", tmp_path / "sparse.npy", tmp_path / "K.npy"
+
+
+def test_predict_on_an_imported_fusionnet_gives_no_untrained_prior_warning(tmp_path):
+    """``uncle-bench predict`` builds the model and then restores the file: the prior it runs is
+    the restored one, so the untrained-ScaffNet warning is wrong there (and is not given)."""
+    from uncle_bench.engine.predict import predict_files
+    from uncle_bench_plugins.models.official_import import (
+        export_official_checkpoint,
+        import_official_checkpoint,
+    )
+
+    inputs = _predict_inputs(tmp_path)
+    export_official_checkpoint(build("fusionnet"), tmp_path / "fusionnet.pth", tmp_path / "pose.pth")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ScaffNetInitWarning)
+        imported = import_official_checkpoint(
+            "fusionnet", [tmp_path / "fusionnet.pth", tmp_path / "pose.pth"], "indoor"
+        )
+        imported.save(str(tmp_path / "imported.pt"))
+        net = build_fusionnet("indoor")  # what predict does: build, restore, predict
+        assert net.restore(str(tmp_path / "imported.pt")) == {}
+        predict_files(net, *inputs, tmp_path / "out.npy")
+    assert "official FusionNet checkpoint" in net.describe()["config"]["scaffnet"]["weights"]
+    # a saved model whose prior *is* the seeded initialisation is still warned about
+    build("fusionnet").save(str(tmp_path / "untrained.pt"))
+    again = build("fusionnet")
+    again.restore(str(tmp_path / "untrained.pt"))
+    with pytest.warns(ScaffNetInitWarning):
+        predict_files(again, *inputs, None)
 
 
 def test_pretrain_scaffnet_and_load_into_fusionnet(tmp_path):

@@ -12,6 +12,9 @@
   gradients in training mode are kept, and the cache is cleared by ``extra_losses``.
 * Official checkpoints: a subclass declares its file layout as :attr:`PaperModel.official_layout`
   (read by :mod:`.official_import`) and may override :meth:`PaperModel.after_official_import`.
+* Official loss: a subclass declares its family's loss conventions as
+  :attr:`PaperModel.official_loss` (a :class:`~uncle_bench.api.ops.LossVariant`), used under
+  ``loss.variant = "official"`` (the ``paper`` preset).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from typing import Any, ClassVar
 import torch
 
 from uncle_bench.api import DepthModel
+from uncle_bench.api.ops import UNIFIED, LossVariant
 
 from .layers import count_parameters
 from .official_import import OfficialLayout
@@ -42,6 +46,8 @@ class PaperModel(DepthModel):
     uses_pose_cache = True  # extra_losses reuses the loss's poses
     #: the official checkpoint files of this model (read by :mod:`.official_import`)
     official_layout: ClassVar[OfficialLayout | None] = None
+    #: the official code's loss conventions for this model (``loss.variant = "official"``)
+    official_loss: ClassVar[LossVariant] = UNIFIED
 
     def __init__(self, setting, min_depth, max_depth):
         super().__init__(setting, min_depth, max_depth)

@@ -18,21 +18,43 @@ Trainable depth network 6,751,088 parameters (+ 2,870,960 frozen ScaffNet). Pose
 
 ``extra_losses`` adds the prior-depth term (``w_prior_depth`` 0.1): where warping ``I_{t-1}`` with
 the (raw, unscaled) prior gives a photometric error no larger than warping it with the
-prediction, ``|d - prior|`` normalised by the mask size; the term is active only while the
-prediction's colour loss for ``I_{t-1}`` is below ``threshold_prior_depth`` (0.3) (a
-``torch.where``, no host sync). The pose ``g_{t-1,t}`` is the one the loss computed (cache).
+prediction (``sum_c |Î_prior - I| <= sum_c |Î - I|``, per pixel), ``|d - prior|`` normalised by
+the mask size, per sample, then the batch mean; the term is active only while the prediction's
+colour loss for ``I_{t-1}`` (weighted by ``batch.image_validity``, as the loss's) is below
+``threshold_prior_depth`` (0.3) (a ``torch.where``, no host sync). The pose ``g_{t-1,t}`` is the
+one the photometric terms warped with: the pose network's (cached from the loss), or with
+``train.pose = "dataset"`` the given pose (the loss passes it in ``batch.pose_prev`` then), so
+the mask compares the prior and the prediction under the same motion as the loss.
+Differences from the official code, kept on purpose: (a) its mask, ``torch.where`` of an
+``N x H x W`` condition with ``N x 1 x H x W`` tensors, broadcasts to ``N x N x H x W``, so each
+sample's ``|d - prior|`` is weighted by how many samples *of the batch* have the prior winning at
+that pixel; here each sample uses its own mask (the evident intent, spec 3.3). (b) An empty mask
+gives 0, not NaN (the denominator is clamped to 1). The comparison ``<=`` is a near-tie wherever
+both warps sample almost the same colours, and float rounding decides those pixels: with an
+untrained pose net's almost-zero motion, 16 of 9,216 pixels indoor and 1,082 outdoor flip between
+float32 and float64, changing the term by up to 0.05 % / 4.7 %; with a moving camera none does
+(``pytest -s tests/test_official_losses.py -k near_ties``).
+
+Official loss (:attr:`FusionNetModel.official_loss`): the unified SSIM and plain means, the
+sparse-depth target clamped to ``d_max``, and the prior-depth term.
 
 ScaffNet weights: ``scaffnet_checkpoint=PATH`` (a :func:`.scaffnet.pretrain_scaffnet` output or an
 official ScaffNet/FusionNet checkpoint). Without one ScaffNet keeps its initialisation, seeded
-with ``scaffnet_seed`` (default 0) independently of the global RNG, and a warning says so. The
-ScaffNet weights are part of the model's state dict, so a saved FusionNet restores its prior.
+with ``scaffnet_seed`` (default 0) independently of the global RNG. A :class:`ScaffNetInitWarning`
+says so when that prior is first used (``forward_depth``), not when the model is built: a model
+built and then restored from a file (``predict``, ``model.checkpoint``) or loaded from an official
+checkpoint runs the restored prior, and is not warned about an initialisation it no longer has.
+The ScaffNet weights are part of the model's state dict, so a saved FusionNet restores its prior;
+:meth:`FusionNetModel.save` records where that prior came from (``scaffnet_source``), so a
+restored model whose prior was itself the untrained initialisation is still warned about.
 
 Official checkpoint (:attr:`FusionNetModel.official_layout`): the depth file holds
 ``train_step``, ``fusionnet_optimizer_state_dict``, the frozen prior
 (:data:`.scaffnet.SCAFFNET_OFFICIAL_PARTS`), ``fusionnet_encoder_image_state_dict``,
 ``fusionnet_encoder_depth_state_dict`` (VGG8, :mod:`.vgg`) and ``fusionnet_decoder_state_dict``
 (:mod:`.decoders`); the pose file the ``posenet`` (:mod:`.posenet`). An imported FusionNet takes
-its prior from the file, so the untrained-ScaffNet warning is not given.
+its prior from the file, so the untrained-ScaffNet warning is not given (nor after saving it and
+restoring it into a freshly built model, as ``uncle-bench predict`` does).
 """
 
 from __future__ import annotations
@@ -45,7 +67,7 @@ from pydantic import Field
 from torch import nn
 
 from uncle_bench.api import Batch
-from uncle_bench.api.ops import PoseNet, color_loss, remove_outliers, warp
+from uncle_bench.api.ops import LossVariant, PoseNet, color_loss, remove_outliers, warp
 
 from .base import PaperModel
 from .decoders import MULTISCALE_DECODER_OFFICIAL_RULES, MultiScaleDecoder
@@ -76,6 +98,8 @@ DECODER_FILTERS = (256, 128, 128, 64, 32)
 MIN_MULTIPLIER, MAX_MULTIPLIER = 0.25, 4.0
 MIN_RESIDUAL, MAX_RESIDUAL = -1000.0, 1000.0
 SCALE_MATCH_KERNEL = 5
+_INITIALISATION = "initialisation"
+_SOURCE_KEY = "scaffnet_source"  # in a saved model file's extra
 
 
 class ScaffNetInitWarning(UserWarning):
@@ -157,6 +181,7 @@ class FusionNetModel(PaperModel):
         optimizer_key="fusionnet_optimizer_state_dict",
         superseded_warnings=(ScaffNetInitWarning,),  # the file holds the ScaffNet prior
     )
+    official_loss = LossVariant(clamp_sparse_depth=True, model_terms=("prior_depth",))
 
     def __init__(self, setting: str, options: FusionNetOptions | None = None):
         options = options or FusionNetOptions()
@@ -173,18 +198,11 @@ class FusionNetModel(PaperModel):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(options.scaffnet_seed)
             self.prior_net = ScaffNet(scaff_lo, scaff_hi)
-        self.scaffnet_source = "initialisation"
+        self.scaffnet_source = _INITIALISATION
+        self._prior_warned = False
         if options.scaffnet_checkpoint is not None:
             meta = load_scaffnet_weights(self.prior_net, options.scaffnet_checkpoint)
             self.scaffnet_source = f"{options.scaffnet_checkpoint} ({meta.get('format')})"
-        else:
-            warnings.warn(
-                "fusionnet: no scaffnet_checkpoint given; the ScaffNet prior keeps its seeded "
-                f"initialisation (scaffnet_seed={options.scaffnet_seed}) and is untrained. Train "
-                "one with `uncle-bench pretrain-scaffnet` and pass scaffnet_checkpoint=PATH.",
-                ScaffNetInitWarning,
-                stacklevel=3,
-            )
         for p in self.prior_net.parameters():
             p.requires_grad_(False)
         self.prior_net.eval()
@@ -204,9 +222,38 @@ class FusionNetModel(PaperModel):
     def after_official_import(self, info: dict[str, Any]) -> None:
         self.scaffnet_source = f"{info['depth_checkpoint']} (official FusionNet checkpoint)"
 
+    @property
+    def prior_untrained(self) -> bool:
+        """The ScaffNet prior is its seeded initialisation (no checkpoint gave it weights)."""
+        return self.scaffnet_source.startswith(_INITIALISATION)
+
+    def _warn_if_untrained_prior(self) -> None:
+        if self._prior_warned or not self.prior_untrained:
+            return
+        self._prior_warned = True
+        if self.scaffnet_source == _INITIALISATION:
+            what = (f"no scaffnet_checkpoint given; the ScaffNet prior keeps its seeded "
+                    f"initialisation (scaffnet_seed={self.options.scaffnet_seed}) and is untrained")
+        else:  # restored from a file whose prior was the initialisation
+            what = (f"the ScaffNet prior is a seeded initialisation and untrained "
+                    f"({self.scaffnet_source}; no scaffnet_checkpoint was given to that model)")
+        warnings.warn(
+            f"fusionnet: {what}. Train one with `uncle-bench pretrain-scaffnet` and pass "
+            "scaffnet_checkpoint=PATH.",
+            ScaffNetInitWarning,
+            stacklevel=3,
+        )
+
+    def save(self, path: str, extra=None) -> None:
+        super().save(path, {_SOURCE_KEY: self.scaffnet_source, **dict(extra or {})})
+
     def restore(self, path: str) -> dict[str, Any]:
-        extra = super().restore(path)
-        self.scaffnet_source = f"restored with the model from {path}"
+        extra = dict(super().restore(path))
+        recorded = extra.pop(_SOURCE_KEY, None)
+        if recorded is None:  # a stage checkpoint, or a file saved before the source was recorded
+            self.scaffnet_source = f"restored with the model from {path}"
+        else:
+            self.scaffnet_source = f"{recorded}; restored with the model from {path}"
         return extra
 
     def __getstate__(self):
@@ -227,6 +274,7 @@ class FusionNetModel(PaperModel):
         return prior
 
     def forward_depth(self, image, sparse_depth, validity, intrinsics):
+        self._warn_if_untrained_prior()
         prior = self.prior(sparse_depth)
         filtered, _ = remove_outliers(sparse_depth * (validity > 0).to(sparse_depth.dtype))
         return self.depth_net(image, prior, filtered)
@@ -243,14 +291,18 @@ class FusionNetModel(PaperModel):
             return {}
         prior = self.prior(batch.sparse_depth)
         with torch.no_grad():
-            pose = self.cached_pose(batch.image, batch.prev).detach()
+            if batch.pose_prev is not None:  # the loss warped with the given pose: so does the mask
+                pose = batch.pose_prev
+            else:
+                pose = self.cached_pose(batch.image, batch.prev).detach()
             image = batch.image
             warped_pred, _ = warp(batch.prev, depth.detach(), batch.intrinsics, pose)
             warped_prior, _ = warp(batch.prev, prior, batch.intrinsics, pose)
             error_pred = (warped_pred - image).abs().sum(dim=1, keepdim=True)
             error_prior = (warped_prior - image).abs().sum(dim=1, keepdim=True)
             mask = (error_prior <= error_pred).to(depth.dtype)
-            active = color_loss(image, warped_pred) < self.options.threshold_prior_depth
+            colour = color_loss(image, warped_pred, batch.image_validity)
+            active = colour < self.options.threshold_prior_depth
         n = depth.shape[0]
         numerator = (mask * (depth - prior).abs()).reshape(n, -1).sum(1)
         denominator = mask.reshape(n, -1).sum(1).clamp(min=1.0)

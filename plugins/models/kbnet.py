@@ -31,6 +31,11 @@ Every official checkpoint was trained that way, so the default ``"official"`` re
 ``"exact"`` scales ``K`` by each level's true size ratio (``(w_l/w_0, h_l/h_0)`` on fx, cx and
 fy, cy), which is what the paper describes.
 
+Official loss (:attr:`KBNetModel.official_loss`, ``loss.variant = "official"``): KBNet's
+``losses.py`` computes SSIM without padding and resizes its (H-2) x (W-2) map back to H x W with
+nearest neighbour, divides the colour and SSIM sums of each sample by the sum of its image weights
+(``validity_map_image0``) and clamps the sparse-depth target to ``d_max``. No model-specific terms.
+
 Official checkpoint (:attr:`KBNetModel.official_layout`): the depth file holds ``train_step``,
 ``optimizer_state_dict``, ``sparse_to_dense_pool_state_dict`` (our ``mix.{i}.*`` ->
 ``pool_convs.{i}.*``, ``fuse.*`` -> ``conv.*``), ``encoder_state_dict`` (``stem_image``/
@@ -50,7 +55,7 @@ import torch
 from pydantic import Field, field_validator
 from torch import nn
 
-from uncle_bench.api.ops import remove_outliers
+from uncle_bench.api.ops import LossVariant, remove_outliers
 
 from .base import PaperModel, inverse_depth_to_depth
 from .decoders import MULTISCALE_DECODER_OFFICIAL_RULES, MultiScaleDecoder
@@ -317,6 +322,11 @@ def _pool_count_hint(model: nn.Module, name: str, got: tuple, expected: tuple) -
 class KBNetModel(PaperModel):
     name = "kbnet"
     uses_pose_cache = False  # no extra loss terms
+    #: KBNet's losses.py: unpadded SSIM nearest-resized to H x W, colour and SSIM sums divided by
+    #: the sum of the image weights, sparse-depth target clamped to d_max (spec, Addendum)
+    official_loss = LossVariant(
+        ssim_padding="valid_nearest", photometric_normalisation="weight_sum", clamp_sparse_depth=True
+    )
     official_layout = OfficialLayout(
         depth=(
             OfficialPart(

@@ -16,8 +16,15 @@ Depth network (10,041,200 parameters):
 Pose network: the ``posenet`` encoder with Euler angles and LeakyReLU
 (:class:`uncle_bench.api.ops.PoseNet`, 1,587,776 parameters). ``extra_losses`` adds the
 pose-consistency term ``w_pose (MSE(g_{t-1,t} g_{t,t-1}, I) + MSE(g_{t+1,t} g_{t,t+1}, I))``
-(``w_pose`` 0.1); the forward poses come from the loss's own pose calls (cache), the backward
-poses ``g_{t,tau} = PoseNet(I_tau, I_t)`` are computed here, as the official wrapper does.
+(``w_pose`` 0.1; MSE over the 16 entries and the batch); the forward poses come from the loss's
+own pose calls (cache), the backward poses ``g_{t,tau} = PoseNet(I_tau, I_t)`` are computed here,
+as the official wrapper does. The term uses the poses the photometric terms used: with
+``train.pose = "dataset"`` those are the dataset's ``g_{tau t}``, whose backward poses are their
+inverses, so the product is the identity and the term is 0 (the pose network gets no gradient at
+all, as with the other terms; before, it was trained on this term alone with its own poses).
+
+Official loss (:attr:`VOICEDModel.official_loss`): the unified conventions (reflection-padded
+SSIM, plain means, no clamp of the sparse-depth target) plus the pose-consistency term.
 
 Scaffolding speed. The official code calls ``scipy``'s ``LinearNDInterpolator`` per sample per
 forward (on a 2-core CPU ~25-55 ms per 416 x 512 frame with 1,500 points, 0.24-1 s per 320 x 768
@@ -48,7 +55,7 @@ from pydantic import Field
 from torch import nn
 
 from uncle_bench.api import Batch
-from uncle_bench.api.ops import PoseNet, linear_interpolate
+from uncle_bench.api.ops import LossVariant, PoseNet, linear_interpolate
 
 from .base import PaperModel, inverse_depth_to_depth
 from .decoders import VOICED_DECODER_OFFICIAL_RULES, VOICEDDecoder
@@ -223,6 +230,7 @@ class VOICEDModel(PaperModel):
         pose=tuple(part.under("pose_net") for part in POSENET_OFFICIAL_PARTS),
         optimizer_key="optimizer_state_dict",
     )
+    official_loss = LossVariant(model_terms=("pose_consistency",))
 
     def __init__(self, setting: str, options: VoicedOptions | None = None):
         options = options or VoicedOptions()
@@ -252,6 +260,11 @@ class VOICEDModel(PaperModel):
         if self.options.w_pose <= 0:
             self.clear_cache()
             return {}
+        if batch.pose_prev is not None and batch.pose_next is not None:
+            # the loss warped with the dataset's poses: g_{tau t} and g_{t tau} = g_{tau t}^-1 are
+            # both given, their product is the identity (module docstring)
+            self.clear_cache()
+            return {"pose_consistency": depth.new_zeros(())}
         eye = torch.eye(4, device=depth.device, dtype=depth.dtype)
         total = depth.new_zeros(())
         for source in (batch.prev, batch.next):

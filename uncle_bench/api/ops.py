@@ -16,9 +16,12 @@ from uncle_bench.ops.geometry import (
     warp,
 )
 from uncle_bench.ops.losses import (
+    UNIFIED,
+    LossVariant,
     LossWeights,
     color_loss,
     remove_outliers,
+    resolve_loss_variant,
     smoothness_loss,
     sparse_depth_loss,
     ssim,
@@ -41,6 +44,9 @@ __all__ = [
     "transform_points",
     "warp",
     "LossWeights",
+    "LossVariant",
+    "UNIFIED",
+    "resolve_loss_variant",
     "color_loss",
     "remove_outliers",
     "smoothness_loss",

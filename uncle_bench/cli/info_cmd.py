@@ -11,7 +11,7 @@ from uncle_bench.cli.common import describe_fields, echo_fields, echo_json, fail
 from uncle_bench.core.loader import get_registry
 from uncle_bench.core.registry import PluginError, Registries, did_you_mean
 
-__all__ = ["info", "INFO_KINDS", "strategy_info", "dataset_info"]
+__all__ = ["info", "INFO_KINDS", "strategy_info", "dataset_info", "official_loss_info"]
 
 INFO_KINDS = ("model", "strategy", "dataset")
 SETTINGS = ("indoor", "outdoor")
@@ -59,20 +59,42 @@ def _model_info(name: str, setting: str, as_json: bool) -> None:
     except (PluginError, ValueError) as exc:
         fail(str(exc))
     data = model.describe()
+    official = official_loss_info(model)
     options_cls = model_options_class(factory)
     fields = describe_fields(options_cls) if options_cls is not None else None
     if as_json:
+        data = {**data, "official_loss": official}
         if fields is not None:
             data = {**data, "option_fields": fields}
         echo_json(data, sort_keys=True)
         return
     for key, value in data.items():
         typer.echo(f"{key}: {value}")
+    _echo_official_loss(official)
     if fields is not None:
         typer.echo("model.options:")
         echo_fields("model.options", fields)
         if not fields:
             typer.echo("  no options")
+
+
+def official_loss_info(model: Any) -> dict:
+    """The model's official loss variant (``loss.variant=official``) as JSON-ready data: its
+    fields, ``model_terms`` and ``differs_from_unified`` (``{field: [official, unified]}``)."""
+    from uncle_bench.ops.losses import resolve_loss_variant
+
+    return resolve_loss_variant(model, "official").describe()
+
+
+def _echo_official_loss(info: dict) -> None:
+    typer.echo("official loss (loss.variant=official, the paper preset's default):")
+    changes = info["differs_from_unified"]
+    if not changes:
+        typer.echo("  shared terms: as unified (reflection-padded SSIM, plain means, no clamp)")
+    for name, (official, unified) in changes.items():
+        typer.echo(f"  {name}: {official} (unified: {unified})")
+    terms = ", ".join(info["model_terms"]) or "none"
+    typer.echo(f"  model terms (extra_losses, under both variants): {terms}")
 
 
 # -- strategy ---------------------------------------------------------------------------------

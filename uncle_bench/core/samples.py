@@ -8,6 +8,9 @@ Conventions shared by every interface (the harness relies on them):
 * Depth maps (sparse, ground truth, predictions) are float32 in **metres**, shape ``(1, H, W)``
   per sample; ``0`` means "no measurement".
 * The validity map is ``(sparse_depth > 0)`` as float32, shape ``(1, H, W)``.
+* The *image* validity map (optional, ``None`` = all ones) is float32 ``(1, H, W)``: 1 where a
+  pixel comes from the image, 0 where an augmentation (crop-and-pad, resize-and-pad) padded it.
+  It weights the colour and SSIM terms of the loss (the official ``validity_map_image0``).
 * Intrinsics ``K`` are float32 ``(3, 3)`` per sample, ``(N, 3, 3)`` batched, in pixels of the
   tensor they travel with (a crop shifts the principal point; a resize scales the row).
 * A relative pose ``g_{tau t}`` is a float32 ``(N, 4, 4)`` rigid transform that maps points in the
@@ -65,6 +68,8 @@ class TrainSample:
     relative poses g_{t-1,t}, g_{t+1,t} ``(4, 4)`` when the dataset knows them (odometry, or the
     synthetic twins' exact camera path), else ``None``; they are used only with
     ``train.pose = "dataset"`` (the paper: "g is given or estimated by a pose network").
+    ``image_validity`` ``(1, H, W)`` marks the pixels of ``image`` that are not padding (``None`` =
+    all are); see :class:`Batch`.
     """
 
     image: torch.Tensor  # (3, H, W) in [0, 1]
@@ -76,6 +81,7 @@ class TrainSample:
     dataset: str = ""
     pose_prev: torch.Tensor | None = None  # (4, 4)
     pose_next: torch.Tensor | None = None  # (4, 4)
+    image_validity: torch.Tensor | None = None  # (1, H, W), 1 = image, 0 = padding
 
     @property
     def validity(self) -> torch.Tensor:
@@ -104,6 +110,10 @@ class Batch:
 
     A training step works on a list of ``Batch`` (a strategy such as Replay adds batches from
     other datasets, which may have other sizes); their losses are summed.
+
+    ``image_validity`` ``(N, 1, H, W)``: 1 where ``image`` has content, 0 where an augmentation
+    padded it; the loss weights its colour and SSIM terms with it. ``None`` means all ones (no
+    padding), and :func:`collate` leaves it ``None`` unless a sample carries one.
     """
 
     image: torch.Tensor  # (N, 3, H, W)
@@ -116,9 +126,11 @@ class Batch:
     dataset: str = ""
     pose_prev: torch.Tensor | None = None  # (N, 4, 4), when every sample has one
     pose_next: torch.Tensor | None = None  # (N, 4, 4)
+    image_validity: torch.Tensor | None = None  # (N, 1, H, W); None = all ones
 
     def to(self, device: torch.device | str) -> "Batch":
-        names = ("image", "prev", "next", "sparse_depth", "validity", "intrinsics", "pose_prev", "pose_next")
+        names = ("image", "prev", "next", "sparse_depth", "validity", "intrinsics", "pose_prev",
+                 "pose_next", "image_validity")
         move = {
             name: getattr(self, name).to(device, non_blocking=True)
             for name in names
@@ -136,6 +148,13 @@ def collate(samples: Sequence[TrainSample]) -> Batch:
         raise ValueError("collate() needs at least one sample")
     sparse = torch.stack([s.sparse_depth for s in samples])
     has_pose = all(s.pose_prev is not None and s.pose_next is not None for s in samples)
+    image_validity = None
+    if any(getattr(s, "image_validity", None) is not None for s in samples):
+        image_validity = torch.stack([
+            s.image_validity if getattr(s, "image_validity", None) is not None
+            else torch.ones_like(s.sparse_depth)
+            for s in samples
+        ])
     return Batch(
         image=torch.stack([s.image for s in samples]),
         prev=torch.stack([s.prev for s in samples]),
@@ -147,12 +166,13 @@ def collate(samples: Sequence[TrainSample]) -> Batch:
         dataset=samples[0].dataset,
         pose_prev=torch.stack([s.pose_prev for s in samples]) if has_pose else None,
         pose_next=torch.stack([s.pose_next for s in samples]) if has_pose else None,
+        image_validity=image_validity,
     )
 
 
 
 
-_FRAMES = ("image", "prev", "next", "sparse_depth", "validity")  # (N, C, H, W): cropped
+_FRAMES = ("image", "prev", "next", "sparse_depth", "validity", "image_validity")  # cropped
 
 
 def batch_tensors(batch: Batch) -> dict[str, torch.Tensor]:
@@ -182,5 +202,5 @@ def crop_batch(batch: Batch, crop: tuple[int, int], xs: Sequence[int], y0: int) 
     K = batch.intrinsics.clone()
     K[:, 0, 2] -= torch.tensor(list(xs), dtype=K.dtype, device=K.device)
     K[:, 1, 2] -= y0
-    parts = {name: cut(getattr(batch, name)) for name in _FRAMES}
+    parts = {name: cut(getattr(batch, name)) for name in _FRAMES if getattr(batch, name) is not None}
     return replace(batch, intrinsics=K, **parts)  # relative poses do not change with a crop

@@ -18,7 +18,8 @@ from uncle_bench.core.seeding import derive_seed
 
 
 def crop_sample(sample: TrainSample, crop: tuple[int, int] | None, x0: int, y0: int) -> TrainSample:
-    """Crop a triplet to ``crop=(h, w)`` at ``(x0, y0)``; shift the principal point accordingly."""
+    """Crop a triplet to ``crop=(h, w)`` at ``(x0, y0)``; shift the principal point accordingly
+    (the image validity map, when the sample has one, is cropped with the frames)."""
     if crop is None:
         return sample
     h, w = crop
@@ -26,6 +27,7 @@ def crop_sample(sample: TrainSample, crop: tuple[int, int] | None, x0: int, y0: 
     K = sample.intrinsics.clone()
     K[0, 2] -= x0
     K[1, 2] -= y0
+    validity = sample.image_validity
     return replace(
         sample,
         image=sample.image[sl],
@@ -33,6 +35,7 @@ def crop_sample(sample: TrainSample, crop: tuple[int, int] | None, x0: int, y0: 
         next=sample.next[sl],
         sparse_depth=sample.sparse_depth[sl],
         intrinsics=K,
+        image_validity=None if validity is None else validity[sl],
     )
 
 

@@ -1,33 +1,47 @@
-"""The unsupervised depth-completion loss: one definition for every model.
+"""The unsupervised depth-completion loss, in two variants: ``unified`` and each model's ``official``.
 
 ``L = w_co (Lc_{t-1} + Lc_{t+1}) + w_st (Ls_{t-1} + Ls_{t+1}) + w_sz Lsz + w_sm Lsm``
 ``    [+ model.extra_losses(...)]`` (paper eq. "objective_function"; spec 3.2-3.3).
 
-Which variant, and why. The three official model families compute the photometric terms
-differently (spec, Addendum): KBNet's SSIM is unpadded and nearest-resized back to H x W and it
-divides the colour/SSIM sums by the sum of the weights; VOICED and FusionNet reflection-pad the
-3 x 3 SSIM and take plain means. A benchmark that compares models must score all of them with
-the same objective, so this module implements the **VOICED/FusionNet variant** for everyone:
+The three official model families compute the shared terms differently (spec, Addendum). A
+:class:`LossVariant` names those conventions, and ``loss.variant`` (:class:`LossWeights`) picks one:
 
-* SSIM with reflection padding 1 and 3 x 3 average pooling (a full H x W map, no resize; the
-  border pixels are treated like the others);
-* colour and structure terms are plain means over (n, h, w) of the channel sums (the image
-  weight is all ones in the official code, so the normalisations would agree there anyway);
-* the sparse-depth target is *not* clamped to the model's maximum depth by default (VOICED);
-  ``clamp_sparse_depth=True`` gives the KBNet/FusionNet behaviour.
+* ``unified`` (:data:`UNIFIED`; the default outside the ``paper`` preset): one definition for every
+  model, so that models are compared under the same objective. It is the VOICED/FusionNet
+  convention: SSIM with reflection padding 1 and 3 x 3 average pooling (a full H x W map), colour
+  and structure terms as plain means over (n, h, w) of the channel sums, and the sparse-depth target
+  *not* clamped to the model's maximum depth (VOICED).
+* ``official`` (the ``paper`` preset's default): the model's own ``official_loss`` (a
+  :class:`LossVariant`; a model without one gets :data:`UNIFIED`). KBNet's is an unpadded SSIM
+  whose (H-2) x (W-2) map is resized back to H x W with nearest neighbour (``valid_nearest``),
+  colour and SSIM sums divided per sample by the sum of the image weights (``weight_sum``), and the
+  sparse target clamped to ``d_max``; FusionNet's the clamp; VOICED's is the unified one.
 
-Warped images are sampled with border padding and **not** masked by the ``inside`` map of
-:func:`uncle_bench.ops.geometry.warp` (no auto-masking, no min-reprojection), as in the official code.
-Smoothness acts on metric depth. Outlier removal (7 x 7, 1.5 m) filters the sparse-depth target.
+Model-specific terms (VOICED's pose consistency, FusionNet's prior depth) come from
+``model.extra_losses`` under both variants: they belong to the model, not to the shared objective.
+
+The image weight ``w`` of the colour and SSIM terms is ``batch.image_validity`` (the pixels that
+come from the image and not from augmentation padding; ``None`` = all ones), as the official
+``validity_map_image0``. Warped images are sampled with border padding and **not** masked by the
+``inside`` map of :func:`uncle_bench.ops.geometry.warp` (no auto-masking, no min-reprojection), as
+in the official code. Smoothness acts on metric depth. Outlier removal (7 x 7, 1.5 m) filters the
+sparse-depth target.
+
+Where this code differs from the official code on purpose: a denominator that would be 0 (a sample
+without sparse points, an all-zero image weight) is clamped to 1e-8, so that sample contributes 0
+instead of NaN.
 
 All functions are free of host syncs (no ``.item()``, no branching on tensor values).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, fields, replace
+from typing import Any, Literal
+
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_serializer
 
 from uncle_bench.core.interfaces import DepthModel
 from uncle_bench.core.samples import Batch
@@ -43,6 +57,9 @@ __all__ = [
     "smoothness_loss",
     "remove_outliers",
     "LossWeights",
+    "LossVariant",
+    "UNIFIED",
+    "resolve_loss_variant",
     "unsupervised_loss",
 ]
 
@@ -50,15 +67,24 @@ SSIM_C1 = 0.01**2
 SSIM_C2 = 0.03**2
 
 
-def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """SSIM map ``(N, C, H, W)`` of ``x`` and ``y`` ``(N, C, H, W)`` (images in [0, 1]).
+SSIMPadding = Literal["reflect", "valid_nearest"]
+Normalisation = Literal["mean", "weight_sum"]
 
-    Local statistics are 3 x 3 means after reflection padding by 1 pixel:
+
+def ssim(x: torch.Tensor, y: torch.Tensor, *, padding: Literal["reflect", "valid"] = "reflect") -> torch.Tensor:
+    """SSIM map of ``x`` and ``y`` ``(N, C, H, W)`` (images in [0, 1]).
+
+    Local statistics are 3 x 3 means:
     ``SSIM = ((2 mu_x mu_y + C1)(2 s_xy + C2)) / ((mu_x^2 + mu_y^2 + C1)(s_x + s_y + C2))``
     with ``s_x = E[x^2] - mu_x^2``, ``s_xy = E[xy] - mu_x mu_y``, ``C1 = 0.01^2``, ``C2 = 0.03^2``.
+    ``padding="reflect"`` pads both images by 1 pixel (reflection) and returns ``(N, C, H, W)``;
+    ``"valid"`` does not pad and returns ``(N, C, H-2, W-2)`` (KBNet's official SSIM).
     """
-    x = F.pad(x, (1, 1, 1, 1), mode="reflect")
-    y = F.pad(y, (1, 1, 1, 1), mode="reflect")
+    if padding == "reflect":
+        x = F.pad(x, (1, 1, 1, 1), mode="reflect")
+        y = F.pad(y, (1, 1, 1, 1), mode="reflect")
+    elif padding != "valid":
+        raise ValueError(f"ssim padding must be 'reflect' or 'valid', got {padding!r}")
     mu_x = F.avg_pool2d(x, 3, 1)
     mu_y = F.avg_pool2d(y, 3, 1)
     sigma_x = F.avg_pool2d(x * x, 3, 1) - mu_x * mu_x
@@ -69,34 +95,69 @@ def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     return numerator / denominator
 
 
-def _weighted_channel_sum(per_pixel: torch.Tensor, weight: torch.Tensor | None) -> torch.Tensor:
-    if weight is not None:
-        per_pixel = weight * per_pixel
-    return per_pixel.sum(dim=1).mean()
+def _weighted_channel_sum(
+    per_pixel: torch.Tensor, weight: torch.Tensor | None, normalisation: Normalisation = "mean"
+) -> torch.Tensor:
+    """``mean_{n,h,w}(sum_c w f)`` (``"mean"``) or ``mean_n(sum_{c,h,w} w f / sum_{h,w} w)``
+    (``"weight_sum"``, ``w`` ``(N, 1, H, W)``; ``None`` = 1; a zero sum is clamped to 1e-8)."""
+    if normalisation == "mean":
+        if weight is not None:
+            per_pixel = weight * per_pixel
+        return per_pixel.sum(dim=1).mean()
+    if normalisation != "weight_sum":
+        raise ValueError(f"normalisation must be 'mean' or 'weight_sum', got {normalisation!r}")
+    n = per_pixel.shape[0]
+    if weight is None:
+        weight = per_pixel.new_ones((n, 1, *per_pixel.shape[-2:]))
+    numerator = (weight * per_pixel).reshape(n, -1).sum(1)
+    denominator = weight.expand(n, -1, -1, -1)[:, :1].reshape(n, -1).sum(1).clamp(min=1e-8)
+    return (numerator / denominator).mean()
 
 
 def color_loss(
-    target: torch.Tensor, reconstruction: torch.Tensor, weight: torch.Tensor | None = None
+    target: torch.Tensor,
+    reconstruction: torch.Tensor,
+    weight: torch.Tensor | None = None,
+    *,
+    normalisation: Normalisation = "mean",
 ) -> torch.Tensor:
-    """``mean_{n,h,w}( sum_c w |I - Î| )`` (scalar).
+    """``mean_{n,h,w}( sum_c w |I - Î| )`` (scalar), or with ``normalisation="weight_sum"``
+    ``mean_n( sum_{c,h,w} w |I - Î| / sum_{h,w} w )`` (KBNet's official normalisation).
 
     Args:
         target: ``I`` ``(N, C, H, W)``.
         reconstruction: ``Î`` ``(N, C, H, W)``.
-        weight: ``w`` broadcastable to ``(N, C, H, W)`` (e.g. ``(N, 1, H, W)``); ``None`` = 1.
+        weight: ``w`` ``(N, 1, H, W)`` (broadcastable to ``(N, C, H, W)`` for ``"mean"``);
+            ``None`` = 1.
     """
-    return _weighted_channel_sum((target - reconstruction).abs(), weight)
+    return _weighted_channel_sum((target - reconstruction).abs(), weight, normalisation)
 
 
 def structure_loss(
-    target: torch.Tensor, reconstruction: torch.Tensor, weight: torch.Tensor | None = None
+    target: torch.Tensor,
+    reconstruction: torch.Tensor,
+    weight: torch.Tensor | None = None,
+    *,
+    padding: SSIMPadding = "reflect",
+    normalisation: Normalisation = "mean",
 ) -> torch.Tensor:
     """``mean_{n,h,w}( sum_c w clamp((1 - SSIM(Î, I)) / 2, 0, 1) )`` (scalar); see :func:`ssim`.
 
-    Arguments as :func:`color_loss`.
+    ``padding="reflect"``: the reflection-padded H x W SSIM map (VOICED, FusionNet, unified);
+    ``"valid_nearest"``: the unpadded (H-2) x (W-2) map of ``clamp((1 - SSIM) / 2, 0, 1)``
+    resized back to H x W with nearest neighbour (``F.interpolate``), as KBNet's official code.
+    ``normalisation`` and the other arguments as :func:`color_loss`.
     """
-    dissimilarity = torch.clamp((1.0 - ssim(reconstruction, target)) / 2.0, 0.0, 1.0)
-    return _weighted_channel_sum(dissimilarity, weight)
+    if padding == "reflect":
+        dissimilarity = torch.clamp((1.0 - ssim(reconstruction, target)) / 2.0, 0.0, 1.0)
+    elif padding == "valid_nearest":
+        dissimilarity = torch.clamp(
+            (1.0 - ssim(reconstruction, target, padding="valid")) / 2.0, 0.0, 1.0
+        )
+        dissimilarity = F.interpolate(dissimilarity, size=target.shape[-2:], mode="nearest")
+    else:
+        raise ValueError(f"padding must be 'reflect' or 'valid_nearest', got {padding!r}")
+    return _weighted_channel_sum(dissimilarity, weight, normalisation)
 
 
 def sparse_depth_loss(
@@ -159,8 +220,12 @@ def remove_outliers(
     return sparse_depth * keep, keep
 
 
+LossVariantName = Literal["unified", "official"]
+
+
 class LossWeights(BaseModel):
-    """Weights of the unsupervised loss; defaults are the official CL scripts' (spec 3.4)."""
+    """Weights of the unsupervised loss; defaults are the official CL scripts' (spec 3.4). Also
+    ``variant``: which :class:`LossVariant` the shared terms follow (``loss.variant``)."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -168,6 +233,94 @@ class LossWeights(BaseModel):
     w_structure: float = Field(0.95, ge=0)
     w_sparse_depth: float = Field(2.0, ge=0)
     w_smoothness: float = Field(2.0, ge=0)
+    variant: LossVariantName = Field(
+        "unified",
+        description="'unified': one definition for every model; 'official': the model's own "
+        "official_loss (the paper preset's default)",
+    )
+
+    @model_serializer(mode="wrap")
+    def _omit_default_variant(self, handler):
+        # ``variant`` was added after stage identities existed: a unified config serialises as
+        # before, so its stage keys (which hash this dump) are unchanged.
+        data = handler(self)
+        if isinstance(data, dict) and data.get("variant") == "unified":
+            data.pop("variant")
+        return data
+
+
+@dataclass(frozen=True)
+class LossVariant:
+    """How the shared loss terms are computed: one model family's official conventions.
+
+    * ``ssim_padding``: ``"reflect"`` (VOICED, FusionNet) or ``"valid_nearest"`` (KBNet: no
+      padding, the (H-2) x (W-2) map nearest-resized to H x W), :func:`structure_loss`;
+    * ``photometric_normalisation``: ``"mean"`` (plain mean over (n, h, w)) or ``"weight_sum"``
+      (KBNet: per sample, divided by the sum of the image weights), colour and SSIM terms;
+    * ``clamp_sparse_depth``: clamp the sparse-depth target to ``model.max_depth`` (KBNet,
+      FusionNet);
+    * ``model_terms``: names of the terms the model's ``extra_losses`` adds to its official
+      objective (descriptive: they are computed under both variants).
+
+    :data:`UNIFIED` (the defaults) is ``loss.variant = "unified"``. A model declares its own as the
+    class attribute ``official_loss`` (no attribute: :data:`UNIFIED`).
+    """
+
+    ssim_padding: SSIMPadding = "reflect"
+    photometric_normalisation: Normalisation = "mean"
+    clamp_sparse_depth: bool = False
+    model_terms: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.ssim_padding not in ("reflect", "valid_nearest"):
+            raise ValueError(f"ssim_padding must be 'reflect' or 'valid_nearest', got {self.ssim_padding!r}")
+        if self.photometric_normalisation not in ("mean", "weight_sum"):
+            raise ValueError(
+                "photometric_normalisation must be 'mean' or 'weight_sum', "
+                f"got {self.photometric_normalisation!r}"
+            )
+
+    def differences(self, other: "LossVariant | None" = None) -> dict[str, tuple[Any, Any]]:
+        """``{field: (self's value, other's value)}`` for the shared-term conventions that differ
+        from ``other`` (default :data:`UNIFIED`); ``model_terms`` is not compared."""
+        other = UNIFIED if other is None else other
+        out = {}
+        for f in fields(self):
+            if f.name == "model_terms":
+                continue
+            mine, theirs = getattr(self, f.name), getattr(other, f.name)
+            if mine != theirs:
+                out[f.name] = (mine, theirs)
+        return out
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-ready: every field, and ``differs_from_unified`` (see :meth:`differences`)."""
+        out: dict[str, Any] = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["model_terms"] = list(self.model_terms)
+        out["differs_from_unified"] = {k: list(v) for k, v in self.differences().items()}
+        return out
+
+
+#: ``loss.variant = "unified"``: reflection-padded SSIM, plain means, no sparse-depth clamp.
+UNIFIED = LossVariant()
+
+
+def resolve_loss_variant(model: DepthModel, variant: LossVariantName | LossVariant) -> LossVariant:
+    """The :class:`LossVariant` that ``variant`` means for ``model``: ``"unified"`` ->
+    :data:`UNIFIED`, ``"official"`` -> ``model.official_loss`` (:data:`UNIFIED` if it has none)."""
+    if isinstance(variant, LossVariant):
+        return variant
+    if variant == "unified":
+        return UNIFIED
+    if variant != "official":
+        raise ValueError(f"loss variant must be 'unified' or 'official', got {variant!r}")
+    official = getattr(model, "official_loss", UNIFIED)
+    if not isinstance(official, LossVariant):
+        raise TypeError(
+            f"model {getattr(model, 'name', type(model).__name__)!r}: official_loss must be a "
+            f"LossVariant, got {type(official).__name__}"
+        )
+    return official
 
 
 def unsupervised_loss(
@@ -178,29 +331,48 @@ def unsupervised_loss(
     *,
     clamp_sparse_depth: bool = False,
     pose_source: str = "network",
+    variant: LossVariant | LossVariantName | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor]:
     """The unsupervised loss of ``model`` on one ``batch``.
 
     ``d = model.forward_depth(I_t, z, v, K)``; ``g_{tau t} = model.forward_pose(I_t, I_tau)`` for
-    ``tau`` in {prev, next}; ``Î_tau = warp(I_tau, d, K, g_{tau t})``. Terms (already weighted):
+    ``tau`` in {prev, next}; ``Î_tau = warp(I_tau, d, K, g_{tau t})``. With ``V`` the variant
+    (``variant``, else ``weights.variant``, resolved by :func:`resolve_loss_variant`) and
+    ``w = batch.image_validity`` (``None`` = 1), the terms (already weighted) are:
 
-    * ``color = w_color (Lc(I_t, Î_prev) + Lc(I_t, Î_next))``  (:func:`color_loss`)
-    * ``structure = w_structure (Ls(...) + Ls(...))``  (:func:`structure_loss`)
+    * ``color = w_color (Lc(I_t, Î_prev) + Lc(I_t, Î_next))``  (:func:`color_loss` with ``w``
+      and ``V.photometric_normalisation``)
+    * ``structure = w_structure (Ls(...) + Ls(...))``  (:func:`structure_loss` with ``w``,
+      ``V.ssim_padding`` and ``V.photometric_normalisation``)
     * ``sparse_depth = w_sparse_depth Lsz(d, z', v')`` with ``(z', v')`` the outlier-filtered
       sparse depth (:func:`remove_outliers`) when ``outlier_removal``, else ``(z, v)``;
-      with ``clamp_sparse_depth`` z' is clamped to ``model.max_depth`` (KBNet/FusionNet)
+      with ``V.clamp_sparse_depth`` (or ``clamp_sparse_depth``) z' is clamped to
+      ``model.max_depth``
     * ``smoothness = w_smoothness Lsm(d, I_t)``  (:func:`smoothness_loss`)
-    * plus every term of ``model.extra_losses(batch, d)`` (a name clash raises ``ValueError``).
+    * plus every term of ``model.extra_losses(batch', d)`` (a name clash raises ``ValueError``).
 
     ``pose_source="dataset"`` warps with the batch's given poses ``batch.pose_prev/pose_next``
-    instead of the pose network (the pose network then gets no gradient).
+    instead of the pose network (the pose network then gets no gradient from these terms). The
+    ``batch'`` that ``extra_losses`` sees carries ``pose_prev/pose_next`` only when the loss warped
+    with them: with ``pose_source="network"`` they are ``None`` there (the poses were the pose
+    network's), so a model-specific term can use the same poses as the photometric terms.
 
     Returns:
         ``(total, terms, depth)``: ``total = sum(terms.values())`` (scalar), the named terms, and
         the predicted depth ``(N, 1, H, W)`` (metres) so a strategy can reuse it.
     """
     weights = weights if weights is not None else LossWeights()
+    variant = resolve_loss_variant(model, variant if variant is not None else weights.variant)
     image = batch.image
+    image_weight = batch.image_validity
+    if image_weight is not None and (
+        image_weight.dim() != 4 or image_weight.shape[1] != 1
+        or image_weight.shape[0] != image.shape[0] or image_weight.shape[-2:] != image.shape[-2:]
+    ):
+        raise ValueError(
+            f"batch.image_validity must be (N, 1, H, W) like the image {tuple(image.shape)}, got "
+            f"{tuple(image_weight.shape)} (dataset {batch.dataset!r})"
+        )
     depth = model.forward_depth(image, batch.sparse_depth, batch.validity, batch.intrinsics)
 
     color = image.new_zeros(())
@@ -213,18 +385,22 @@ def unsupervised_loss(
         given = (batch.pose_prev, batch.pose_next)
     elif pose_source != "network":
         raise ValueError(f"pose_source must be 'network' or 'dataset', got {pose_source!r}")
+    normalisation = variant.photometric_normalisation
     for i, source in enumerate((batch.prev, batch.next)):
         pose = model.forward_pose(image, source) if pose_source == "network" else given[i]
         reconstruction, _ = warp(source, depth, batch.intrinsics, pose)
-        color = color + color_loss(image, reconstruction)
-        structure = structure + structure_loss(image, reconstruction)
+        color = color + color_loss(image, reconstruction, image_weight, normalisation=normalisation)
+        structure = structure + structure_loss(
+            image, reconstruction, image_weight, padding=variant.ssim_padding,
+            normalisation=normalisation,
+        )
 
     if outlier_removal:
         target, target_validity = remove_outliers(batch.sparse_depth)
         target_validity = target_validity * batch.validity
     else:
         target, target_validity = batch.sparse_depth, batch.validity
-    if clamp_sparse_depth:
+    if clamp_sparse_depth or variant.clamp_sparse_depth:
         target = target.clamp(max=model.max_depth)
 
     terms: dict[str, torch.Tensor] = {
@@ -234,7 +410,10 @@ def unsupervised_loss(
         * sparse_depth_loss(depth, target, target_validity),
         "smoothness": weights.w_smoothness * smoothness_loss(depth, image),
     }
-    extra = model.extra_losses(batch, depth)
+    seen = batch
+    if pose_source == "network" and (batch.pose_prev is not None or batch.pose_next is not None):
+        seen = replace(batch, pose_prev=None, pose_next=None)
+    extra = model.extra_losses(seen, depth)
     clash = sorted(set(extra) & set(terms))
     if clash:
         raise ValueError(f"model.extra_losses() returned reserved term names {clash}")
