@@ -122,12 +122,16 @@ def test_run_then_report(cli_registry, tmp_path):
     rep = invoke("report", "--db", db, "--format", "csv")
     rows = list(csv.DictReader(io.StringIO(rep.stdout)))
     assert list(rows[0]) == ["run_id", "model", "strategy", "sequence", "seed", "stage",
-                             "train_dataset", "eval_dataset", "metric", "value", "unit"]
+                             "train_dataset", "eval_dataset", "metric", "value", "unit", "status"]
+    assert {r["status"] for r in rows} == {"complete"}
     assert len([r for r in rows if r["metric"] == "mae" and r["stage"] != "0"]) == 9
     summary = list(csv.DictReader(io.StringIO(invoke("report", "--db", db, "--table", "summary").stdout)))
     assert [r["metric"] for r in summary] == ["mae", "rmse", "imae", "irmse"]
     assert {"average_forgetting_pct", "average_performance", "spto"} <= set(summary[0])
     float(summary[0]["spto"])
+    assert summary[0]["status"] == "complete" and summary[0]["missing"] == ""
+    seeds = list(csv.DictReader(io.StringIO(invoke("report", "--db", db, "--table", "seeds").stdout)))
+    assert [r["seeds"] for r in seeds] == ["1"] * 4
 
 
 def test_run_errors_are_clear(cli_registry, tmp_path):

@@ -71,10 +71,15 @@ def _run_rows(run_id, seed, a11, a21):
 def test_seed_table_aggregates_the_per_run_summaries():
     rows = _run_rows("r0", 0, 1.0, 2.0) + _run_rows("r1", 1, 1.0, 3.0)
     per_run = summary_table(rows)
-    assert list(per_run["average_forgetting_pct"]) == [100.0, 200.0]
+    mae = per_run[per_run["metric"] == "mae"]
+    assert list(mae["average_forgetting_pct"]) == [100.0, 200.0]
+    assert list(mae["missing"]) == ["", ""]
+    rmse = per_run[per_run["metric"] == "rmse"]  # no rmse rows: every needed cell is missing
+    assert list(rmse["missing"]) == ["a_1^1 a_1^2 a_2^2"] * 2
+    assert rmse["average_performance"].isna().all()
     table = seed_table(rows)
-    assert len(table) == 1
-    row = table.iloc[0]
+    assert len(table) == 4
+    row = table[table["metric"] == "mae"].iloc[0]
     assert row["seeds"] == 2
     assert row["average_forgetting_pct"] == 150.0
     assert row["average_forgetting_pct_sd"] == pytest.approx(math.sqrt(5000.0))

@@ -12,12 +12,24 @@ List locations differ between the setup scripts and the training scripts of the 
 (``shared/spec/official-code.md`` §1.3), so each list is looked up among several candidates, the
 short names the training scripts read first; ``options`` may name any list explicitly
 (``train_image``, ``train_sparse_depth``, ``train_intrinsics``, ``eval_image``,
-``eval_sparse_depth``, ``eval_intrinsics``, ``eval_ground_truth``), and ``max_train`` /
-``max_eval`` keep only the first lines. A missing list or file is an error naming it.
+``eval_sparse_depth``, ``eval_intrinsics``, ``eval_ground_truth``). A missing list or file is an
+error naming it.
+
+Subsets: ``max_train`` / ``max_eval`` keep only the first lines; ``num_train`` / ``num_eval`` then
+keep a seeded random subset of that many entries (all of them when there are fewer), drawn from
+``subset_seed`` (default 0, independent of the run seed) and the dataset name, kept in list order.
+The same options give the same entries in any process, a larger ``num_train`` keeps the smaller
+one's entries, and the presets scale real datasets this way (``data.common_options``), as they
+scale the synthetic twins. Sample keys carry the entry's line number in its list.
+
+Depth files (sparse depth and ground truth) must be single-channel 16-bit PNGs (metres x 256):
+an 8-bit or colour file is an error naming it (``prepare`` checks the first entry of each depth
+list, every read checks its file).
 """
 
 from __future__ import annotations
 
+import hashlib
 from functools import lru_cache
 from pathlib import Path
 from typing import ClassVar
@@ -26,7 +38,15 @@ import numpy as np
 import torch
 from pydantic import Field, StrictInt
 
-from uncle_bench.api import DatasetAdapter, EvalProtocol, EvalSample, Options, TrainSample
+from uncle_bench.api import (
+    DatasetAdapter,
+    EvalProtocol,
+    EvalSample,
+    Options,
+    TrainSample,
+    derive_seed,
+    parse_options,
+)
 from uncle_bench.api.io import read_image, read_intrinsics
 from uncle_bench.api.io import read_sparse_depth as read_depth
 
@@ -39,7 +59,23 @@ ROLES = {
     "eval_intrinsics": ("testing", "test", "intrinsics"),
     "eval_ground_truth": ("testing", "test", "ground_truth"),
 }
-OPTIONS = set(ROLES) | {"max_train", "max_eval"}
+OPTIONS = set(ROLES) | {"max_train", "max_eval", "num_train", "num_eval", "subset_seed"}
+#: the depth roles and what their errors call them
+DEPTH_ROLES = {
+    "train_sparse_depth": "sparse depth",
+    "eval_sparse_depth": "sparse depth",
+    "eval_ground_truth": "ground truth",
+}
+
+
+def subset_indices(total: int, count: int | None, seed: int, *parts: object) -> list[int]:
+    """``count`` of ``range(total)`` drawn by ``derive_seed(seed, *parts)``, in increasing order
+    (all of them when ``count`` is ``None`` or at least ``total``). The first ``count`` of one
+    seeded permutation: a larger ``count`` keeps a smaller one's indices."""
+    if count is None or count >= total:
+        return list(range(total))
+    order = np.random.default_rng(derive_seed(seed, *parts)).permutation(total)
+    return sorted(int(i) for i in order[:count])
 
 
 def _image_tensor(rgb: np.ndarray) -> torch.Tensor:
@@ -59,6 +95,19 @@ class FileListOptions(Options):
     eval_ground_truth: str | None = Field(None, description="file list of the evaluation ground truth")
     max_train: StrictInt | None = Field(None, ge=1, description="use only the first N training entries")
     max_eval: StrictInt | None = Field(None, ge=1, description="use only the first N evaluation entries")
+    num_train: StrictInt | None = Field(
+        None, ge=1,
+        description="use a seeded random subset of N training entries, in list order (after "
+        "max_train; all when there are fewer; the presets set it)",
+    )
+    num_eval: StrictInt | None = Field(
+        None, ge=1,
+        description="use a seeded random subset of N evaluation entries, in list order (after "
+        "max_eval; all when there are fewer; the presets set it)",
+    )
+    subset_seed: StrictInt = Field(
+        0, ge=0, description="seed of the num_train / num_eval subsets (not the run seed)"
+    )
 
 
 class FileListAdapter(DatasetAdapter):
@@ -73,7 +122,11 @@ class FileListAdapter(DatasetAdapter):
         unknown = set(self.options) - OPTIONS
         if unknown:
             raise ValueError(f"dataset {self.name!r}: unknown option(s) {sorted(unknown)}; expected {sorted(OPTIONS)}")
+        self._parsed = parse_options(self.Options, self.options, kind="dataset", name=self.name,
+                                     field=f"data.datasets.{self.name}.options")
         self._lists: dict[str, list[Path]] | None = None
+        #: per split, the line number (in its lists) of each entry used
+        self._lines: dict[str, list[int]] = {}
 
     def _default_candidates(self, role: str) -> list[str]:
         split_dir, split, kind = ROLES[role]
@@ -111,15 +164,27 @@ class FileListAdapter(DatasetAdapter):
     def prepare(self) -> None:
         if self._lists is not None:
             return
+        opts = self._parsed
         lists = {}
         for role in ROLES:
-            limit = self.options.get("max_train" if role.startswith("train") else "max_eval")
+            limit = opts.max_train if role.startswith("train") else opts.max_eval
             lists[role] = self._read_list(self._find(role), limit)
+        lines = {}
         for split in ("train", "eval"):
             lengths = {r: len(v) for r, v in lists.items() if r.startswith(split)}
             if len(set(lengths.values())) != 1:
                 raise ValueError(f"dataset {self.name!r}: {split} lists differ in length: {lengths}")
-        self._lists = lists
+            count = opts.num_train if split == "train" else opts.num_eval
+            total = next(iter(lengths.values()))
+            lines[split] = subset_indices(total, count, opts.subset_seed, "file-list-subset",
+                                          self.name, split)
+        for role in ROLES:
+            keep = lines["train" if role.startswith("train") else "eval"]
+            lists[role] = [lists[role][i] for i in keep]
+        for role, what in DEPTH_ROLES.items():  # a wrongly converted dataset fails here, not mid-run
+            if lists[role]:
+                read_depth(lists[role][0], what=what)
+        self._lists, self._lines = lists, lines
 
     @property
     def lists(self) -> dict[str, list[Path]]:
@@ -139,30 +204,50 @@ class FileListAdapter(DatasetAdapter):
         if triplet.shape[1] % 3:
             raise ValueError(f"{lists['train_image'][index]}: triplet width {triplet.shape[1]} is not divisible by 3")
         prev, cur, nxt = np.split(triplet, 3, axis=1)
-        sparse = read_depth(lists["train_sparse_depth"][index])
-        if sparse.shape != cur.shape[:2]:
-            raise ValueError(f"{lists['train_sparse_depth'][index]}: size {sparse.shape} != image {cur.shape[:2]}")
+        sparse = read_depth(lists["train_sparse_depth"][index], what="sparse depth")
+        _same_size(lists["train_sparse_depth"][index], sparse, lists["train_image"][index], cur)
         return TrainSample(
             image=_image_tensor(cur), prev=_image_tensor(prev), next=_image_tensor(nxt),
             sparse_depth=torch.from_numpy(sparse)[None],
             intrinsics=torch.from_numpy(_cached_intrinsics(str(lists["train_intrinsics"][index]))),
-            key=f"train/{index}", dataset=self.name,
+            key=f"train/{self._lines['train'][index]}", dataset=self.name,
         )
 
     def eval_sample(self, index: int) -> EvalSample:
         lists = self.lists
         image = read_image(lists["eval_image"][index])
-        sparse = read_depth(lists["eval_sparse_depth"][index])
-        gt = read_depth(lists["eval_ground_truth"][index])
+        sparse = read_depth(lists["eval_sparse_depth"][index], what="sparse depth")
+        gt = read_depth(lists["eval_ground_truth"][index], what="ground truth")
+        _same_size(lists["eval_sparse_depth"][index], sparse, lists["eval_image"][index], image)
+        _same_size(lists["eval_ground_truth"][index], gt, lists["eval_image"][index], image)
         return EvalSample(
             image=_image_tensor(image), sparse_depth=torch.from_numpy(sparse)[None],
             intrinsics=torch.from_numpy(_cached_intrinsics(str(lists["eval_intrinsics"][index]))),
-            ground_truth=torch.from_numpy(gt)[None], key=f"eval/{index}", dataset=self.name,
+            ground_truth=torch.from_numpy(gt)[None], key=f"eval/{self._lines['eval'][index]}",
+            dataset=self.name,
         )
 
     def fingerprint(self):
-        return {"name": self.name, "root": str(self.root), "options": self.options,
-                "num_train": self.num_train(), "num_eval": self.num_eval()}
+        out = {"name": self.name, "root": str(self.root), "options": self.options,
+               "num_train": self.num_train(), "num_eval": self.num_eval()}
+        opts = self._parsed
+        if opts.num_train is not None or opts.num_eval is not None:
+            # which entries a subset holds: the seed, and a digest of the chosen line numbers
+            out["subset"] = {"seed": opts.subset_seed,
+                             **{split: _digest(self._lines[split]) for split in ("train", "eval")}}
+        return out
+
+
+def _digest(lines: list[int]) -> str:
+    return hashlib.sha256(",".join(map(str, lines)).encode()).hexdigest()[:16]
+
+
+def _same_size(depth_path: Path, depth: np.ndarray, image_path: Path, image: np.ndarray) -> None:
+    if depth.shape != image.shape[:2]:
+        raise ValueError(
+            f"{depth_path}: size {depth.shape[0]}x{depth.shape[1]} differs from its image "
+            f"{image_path} ({image.shape[0]}x{image.shape[1]})"
+        )
 
 
 @lru_cache(maxsize=4096)

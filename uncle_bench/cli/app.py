@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import sys
+
 import typer
 
 from uncle_bench.cli.common import fail
@@ -10,12 +13,24 @@ from uncle_bench.cli.predict_cmd import predict
 from uncle_bench.cli.registry_cmds import ls, plugins
 from uncle_bench.cli.report_cmd import report
 from uncle_bench.cli.run_cmd import run
+from uncle_bench.core.checkpoint import CheckpointError
 from uncle_bench.core.loader import get_registry
+from uncle_bench.core.options import OptionsError
 from uncle_bench.core.registry import PluginError
+from uncle_bench.engine.config import ConfigError
+from uncle_bench.results.store import StoreError
 
 __all__ = ["app", "main", "add_plugin_commands", "CORE_COMMANDS"]
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
+app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__,
+                  pretty_exceptions_enable=False)
+
+
+@app.callback()
+def _options(
+    debug: bool = typer.Option(False, "--debug", help="show the traceback of an unexpected error"),
+) -> None:
+    """``uncle-bench``: a thin command line over the Python API."""
 
 #: the core commands, in the order ``--help`` lists them
 _COMMANDS = {"ls": ls, "plugins": plugins, "run": run, "report": report, "info": info,
@@ -61,9 +76,34 @@ def add_plugin_commands(target: typer.Typer = app) -> None:
         target.command(name, help=entry.description or None)(entry.obj)
 
 
-def main() -> None:  # console-script entry point
-    add_plugin_commands(app)
-    app()
+#: errors a user can fix (a bad file, URL, option or name): one line, exit 2
+USER_ERRORS = (ConfigError, PluginError, StoreError, CheckpointError, OptionsError)
+
+
+def main(argv: list[str] | None = None) -> None:  # console-script entry point
+    """Run the command line. Errors a user can fix exit 2 with one ``error:`` line (the commands
+    report them); anything unexpected exits 1 with one line, and with the traceback under
+    ``--debug`` (anywhere on the line) or ``UNCLE_BENCH_DEBUG=1``."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in args or os.environ.get("UNCLE_BENCH_DEBUG") == "1"
+    args = ["--debug", *[a for a in args if a != "--debug"]] if debug else args
+    try:
+        add_plugin_commands(app)
+        app(args=args, prog_name="uncle-bench")
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        sys.exit(130)
+    except USER_ERRORS as exc:
+        if debug:
+            raise
+        typer.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+    except Exception as exc:  # noqa: BLE001 - the last line of defence: one line, not a traceback
+        if debug:
+            raise
+        typer.echo(f"error: {type(exc).__name__}: {exc} (run with --debug for the traceback)",
+                   err=True)
+        sys.exit(1)
 
 
 if __name__ == "__main__":

@@ -16,18 +16,24 @@ __all__ = ["predict"]
 
 
 def _checkpoint_setting(checkpoint: Path) -> str | None:
-    """The setting a checkpoint was saved under, when it records one."""
-    import torch
+    """The setting a checkpoint was saved under, when it records one (a file that is not a
+    checkpoint fails with one line naming it)."""
+    from uncle_bench.core.checkpoint import CheckpointError, peek_setting
 
-    payload = torch.load(checkpoint, map_location="cpu", weights_only=False)
-    return payload.get("setting") if isinstance(payload, dict) else None
+    try:
+        return peek_setting(checkpoint)
+    except CheckpointError as exc:
+        fail(str(exc))
 
 
 def predict(
     model: str = typer.Option(..., "--model", help="registered model name"),
     checkpoint: Path = typer.Option(..., "--checkpoint", help="uncle-bench checkpoint (stage-K.pt or saved/imported model)"),
     image: Path = typer.Option(..., "--image", help="RGB image (or an official [t-1|t|t+1] triplet)"),
-    sparse_depth: Path = typer.Option(..., "--sparse-depth", help="uint16 PNG, metres x 256"),
+    sparse_depth: Path = typer.Option(
+        ..., "--sparse-depth",
+        help="single-channel 16-bit PNG (uint16, metres x 256; 8-bit is refused) or float .npy metres",
+    ),
     intrinsics: Path = typer.Option(..., "--intrinsics", help=".npy or 3x3 text file"),
     out: Path = typer.Option(Path("depth.npy"), "--out", help=".npy float32 metres or .png uint16 x 256"),
     setting: Optional[str] = typer.Option(None, "--setting", help="default: the checkpoint's"),

@@ -11,11 +11,12 @@ import typer
 from uncle_bench.cli.common import DEFAULT_DB, DEFAULT_WORKDIR, fail
 from uncle_bench.core.registry import PluginError
 from uncle_bench.engine.config import ConfigError, build_config
+from uncle_bench.engine.interrupts import RunInterrupted
 
 __all__ = ["run", "run_overrides"]
 
 #: what a failed run reports as one ``error:`` line (exit code 2)
-RUN_ERRORS = (ConfigError, PluginError, ValueError, FileNotFoundError, RuntimeError)
+RUN_ERRORS = (ConfigError, PluginError, ValueError, OSError, RuntimeError)
 
 
 def run_overrides(
@@ -89,6 +90,18 @@ def run(
         else:
             cfg = build_config(preset=preset, config_file=config, overrides=overrides, set_items=set_items)
             result = run_sequence(cfg, db_url=db, workdir=workdir, progress=progress, echo=typer.echo)
+    except RunInterrupted as exc:
+        _interrupted(exc, db, workdir)
     except RUN_ERRORS as exc:
         fail(str(exc))
     _print_result(result, db)
+
+
+def _interrupted(exc: "RunInterrupted", db: str, workdir: Path) -> None:
+    run_id = getattr(exc, "run_id", None) or "RUN_ID"
+    typer.echo(
+        f"\nrun {run_id} {exc}: finished stages are kept, the run is marked 'interrupted'.\n"
+        f"resume with: uncle-bench run --resume {run_id} --db {db} --workdir {workdir}",
+        err=True,
+    )
+    raise typer.Exit(exc.exit_code)

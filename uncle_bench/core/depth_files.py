@@ -46,34 +46,78 @@ def read_image(path: str | Path) -> np.ndarray:
     return rgb.astype(np.float32) / scale
 
 
-def read_sparse_depth(path: str | Path) -> np.ndarray:
-    """``(H, W)`` float32 metres (0 = no point) from a uint16 PNG x 256 or a ``.npy``."""
-    path = _existing(path, "sparse depth")
+#: what a depth PNG must be (sparse depth and ground truth alike)
+DEPTH_PNG = "a single-channel 16-bit PNG (uint16, metres x 256, 0 = no value)"
+
+
+def _channels(raw: np.ndarray) -> int:
+    return 1 if raw.ndim == 2 else int(raw.shape[2])
+
+
+def depth_png_problem(raw: np.ndarray) -> str | None:
+    """Why ``raw`` (as ``cv2.IMREAD_UNCHANGED`` decodes it) is not a depth PNG, or ``None``.
+
+    A depth PNG is single-channel uint16: an 8-bit file would hold at most 255 / 256 = 0.996 m,
+    and a colour file is an image, not a depth map."""
+    channels = _channels(raw)
+    if raw.dtype == np.uint16 and channels == 1:
+        return None
+    if raw.dtype == np.uint8 and channels == 1:
+        return (
+            "depth PNG must be 16-bit (uint16, metres x 256), got 8-bit (uint8); "
+            "read as metres x 256 every depth would be at most 0.996 m"
+        )
+    if raw.dtype == np.uint8:
+        kind = {2: "grey + alpha", 3: "colour", 4: "colour + alpha"}.get(channels, "multi-channel")
+        return (
+            f"depth PNG must be {DEPTH_PNG}, got an 8-bit {channels}-channel ({kind}) image; "
+            "is an RGB image listed as depth?"
+        )
+    if raw.dtype == np.uint16:
+        return (
+            f"depth PNG must be {DEPTH_PNG}, got a 16-bit {channels}-channel image; "
+            "write the depth as one channel"
+        )
+    return f"depth PNG must be {DEPTH_PNG}, got pixel type {raw.dtype} with {channels} channel(s)"
+
+
+def read_sparse_depth(path: str | Path, *, what: str = "sparse depth") -> np.ndarray:
+    """``(H, W)`` float32 metres (0 = no value) from a uint16 PNG x 256 or a float ``.npy``.
+
+    ``what`` names the file's role in errors (``"sparse depth"``, ``"ground truth"``). An 8-bit,
+    colour or multi-channel PNG, an integer ``.npy`` and negative or non-finite values are errors
+    that name the file and what was expected."""
+    path = _existing(path, what)
     if path.suffix.lower() == ".npy":
         try:
             depth = np.load(path)
         except Exception as exc:
-            raise PredictError(f"sparse depth file {path} cannot be read: {exc}") from None
-        depth = np.squeeze(np.asarray(depth, dtype=np.float32))
+            raise PredictError(f"{what} file {path} cannot be read: {exc}") from None
+        depth = np.asarray(depth)
+        if not np.issubdtype(depth.dtype, np.floating):
+            raise PredictError(
+                f"{what} file {path}: a .npy depth must hold float metres, got {depth.dtype} "
+                f"(an integer map of metres x 256 belongs in {DEPTH_PNG})"
+            )
+        depth = np.squeeze(depth.astype(np.float32))
     else:
         raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if raw is None:
-            raise PredictError(f"sparse depth file {path} cannot be read as an image")
-        if raw.ndim != 2:
-            raise PredictError(
-                f"sparse depth file {path} has {raw.shape[2]} channels; expected a single-channel "
-                "16-bit PNG of metres x 256"
-            )
-        if raw.dtype not in (np.uint16, np.uint8):
-            raise PredictError(
-                f"sparse depth file {path} has pixel type {raw.dtype}; expected uint16"
-            )
+            raise PredictError(f"{what} file {path} cannot be read as an image")
+        problem = depth_png_problem(raw)
+        if problem is not None:
+            raise PredictError(f"{what} file {path}: {problem}")
         depth = raw.astype(np.float32) / DEPTH_SCALE
     if depth.ndim != 2:
-        raise PredictError(f"sparse depth file {path} has shape {depth.shape}; expected (H, W)")
+        raise PredictError(f"{what} file {path} has shape {depth.shape}; expected (H, W)")
     if not np.isfinite(depth).all() or (depth < 0).any():
-        raise PredictError(f"sparse depth file {path} has negative or non-finite values")
+        raise PredictError(f"{what} file {path} has negative or non-finite values")
     return depth
+
+
+def read_ground_truth(path: str | Path) -> np.ndarray:
+    """``(H, W)`` float32 metres (0 = invalid): :func:`read_sparse_depth` for a ground-truth file."""
+    return read_sparse_depth(path, what="ground truth")
 
 
 def read_intrinsics(path: str | Path) -> np.ndarray:

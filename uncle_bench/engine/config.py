@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
+import typing
 from pathlib import Path
 from typing import Any, Literal, Mapping
 
@@ -27,7 +28,19 @@ class ConfigError(ValueError):
 
 
 class _Strict(BaseModel):
+    """Unknown keys are errors, and so is a boolean where a number is expected (pydantic would
+    read ``true`` as 1)."""
+
     model_config = ConfigDict(extra="forbid")
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_for_numbers(cls, value: Any, info) -> Any:
+        if isinstance(value, bool):
+            annotation = cls.model_fields[info.field_name].annotation
+            if annotation is not bool and bool not in typing.get_args(annotation):
+                raise ValueError(f"expected a number, got the boolean {value!r}")
+        return value
 
 
 class ModelConfig(_Strict):
@@ -161,14 +174,18 @@ def stable_hash(obj: Any) -> str:
 # --------------------------------------------------------------------------------------------
 
 #: ``paper``: the official CL scripts' schedule (60 epochs, batch 4, LR 5e-5/1e-4/2e-4/1e-4/5e-5 at
-#: epochs 2/8/30/45/60, loss weights 0.15/0.95/2.0/2.0, each dataset's official crop).
+#: epochs 2/8/30/45/60, loss weights 0.15/0.95/2.0/2.0, each dataset's official crop), and each
+#: model's own official loss (``loss.variant = "official"``; the other presets keep ``unified``).
 #: ``quick``: the README's main job on the synthetic twins (<= 10 min on 2 CPU cores).
 #: ``smoke``: three tiny stages for tests (< 1 min on 2 CPU cores).
+#: ``data.common_options`` scales every dataset: ``num_train`` / ``num_eval`` are the synthetic
+#: twins' counts and, on the real (file-list) datasets, a seeded random subset of that many entries
+#: (``subset_seed``, default 0; list order kept). ``--set data.common_options={}`` clears them.
 #: At the twins' 48x64 size the official smoothness weight 2.0 makes a linear interpolation of the
 #: sparse points score a lower loss than the true depth (spec/synthetic-feasibility.md), so the
 #: synthetic presets use 0.1; the learning rate 1e-3 is the one that learned there.
 PRESETS: dict[str, dict[str, Any]] = {
-    "paper": {},
+    "paper": {"loss": {"variant": "official"}},
     "quick": {
         "train": {
             "unit": "steps",
@@ -205,12 +222,18 @@ def _normalize(layer: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def deep_merge(base: dict[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
+def deep_merge(
+    base: dict[str, Any], update: Mapping[str, Any], *, empty_replaces: bool = False
+) -> dict[str, Any]:
+    """``base`` with ``update`` merged in, mapping by mapping (``update`` wins on other values).
+    With ``empty_replaces``, an empty mapping in ``update`` replaces what ``base`` holds there
+    instead of merging nothing into it (how ``--set key={}`` clears a mapping)."""
     out = copy.deepcopy(base)
     update = _normalize(update) if isinstance(update, Mapping) else update
     for key, value in update.items():
-        if isinstance(value, Mapping) and isinstance(out.get(key), dict):
-            out[key] = deep_merge(out[key], value)
+        merge = isinstance(value, Mapping) and isinstance(out.get(key), dict)
+        if merge and (value or not empty_replaces):
+            out[key] = deep_merge(out[key], value, empty_replaces=empty_replaces)
         else:
             out[key] = copy.deepcopy(value)
     return out
@@ -218,9 +241,19 @@ def deep_merge(base: dict[str, Any], update: Mapping[str, Any]) -> dict[str, Any
 
 def load_config_file(path: str | Path) -> dict[str, Any]:
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"config file {path} is a directory, expected a YAML or JSON file")
     if not path.is_file():
         raise ConfigError(f"config file {path} does not exist")
-    text = path.read_text()
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"config file {path} is not UTF-8 text (byte {exc.start}: {exc.reason}); save it as "
+            "UTF-8 YAML or JSON"
+        ) from None
+    except OSError as exc:
+        raise ConfigError(f"config file {path} cannot be read: {exc.strerror or exc}") from None
     try:
         data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
     except (json.JSONDecodeError, yaml.YAMLError) as exc:
@@ -263,7 +296,15 @@ def build_config(
     overrides: Mapping[str, Any] | None = None,
     set_items: list[str] | None = None,
 ) -> RunConfig:
-    """Resolve defaults <- preset <- config file <- overrides <- ``key=value`` items."""
+    """Resolve defaults <- preset <- config file <- overrides <- ``key=value`` items.
+
+    Each layer is merged into the ones below mapping by mapping: a key it names replaces that
+    key's value, a key it leaves out keeps the lower layer's. One exception: an empty mapping in a
+    ``key=value`` item (the command line's ``--set``) replaces the mapping below instead of
+    merging nothing into it, so ``--set data.common_options={}`` drops the preset's dataset
+    options (and ``--set model.options={}`` a config file's model options). An empty mapping in a
+    config file or in ``overrides`` still merges nothing.
+    """
     data: dict[str, Any] = {}
     sources = []
     if config_file is not None:
@@ -286,7 +327,7 @@ def build_config(
         data = deep_merge(data, overrides)
         sources.append("command line")
     for item in set_items or []:
-        data = deep_merge(data, parse_override(item))
+        data = deep_merge(data, parse_override(item), empty_replaces=True)
     data = _normalize(data)
     try:
         return RunConfig.model_validate(data)

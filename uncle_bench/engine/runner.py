@@ -199,6 +199,20 @@ def _build(config: RunConfig, registry: Registries, device: torch.device, workdi
                     echo, progress, hooks)
 
 
+def _check_poses(config: RunConfig, adapter: DatasetAdapter) -> None:
+    """``train.pose = "dataset"`` needs a dataset that gives its relative poses (checked before
+    the run row is written, not at the first step)."""
+    if config.train.pose != "dataset" or adapter.num_train() == 0:
+        return
+    sample = adapter.train_sample(0)
+    if sample.pose_prev is None or sample.pose_next is None:
+        raise ValueError(
+            f"train.pose='dataset' but dataset {adapter.name!r} provides no relative poses (the "
+            "smoke and quick presets use the synthetic twins' given poses); add "
+            "--set train.pose=network to learn them with the pose network"
+        )
+
+
 def _check_workdir(workdir: Path) -> None:
     """The workdir must be a writable folder (checked before any run row is written)."""
     if workdir.exists() and not workdir.is_dir():
@@ -291,6 +305,7 @@ def setup(config: RunConfig, *, db_url: str, workdir: str | Path, registry: Regi
     for adapter in run.adapters:
         run.echo(f"preparing dataset {adapter.name}")
         adapter.prepare()
+        _check_poses(config, adapter)
     _check_workdir(run.workdir)
     run.store = ResultStore(db_url)
     try:
@@ -470,7 +485,8 @@ def execute(run: RunState) -> RunResult:
             for k in range(run.stage + 1, len(run.adapters) + 1):
                 interrupts.check()
                 run_stage(run, k)
-    except interrupts.RunInterrupted:
+    except interrupts.RunInterrupted as exc:
+        exc.run_id = run.run_id
         run.hooks.after_run(run, "interrupted")
         _close(run, "interrupted")
         raise

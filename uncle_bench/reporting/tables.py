@@ -15,19 +15,22 @@ from uncle_bench.results.matrix import datasets_of, result_matrix
 
 LONG_COLUMNS = [
     "run_id", "model", "strategy", "sequence", "seed", "stage",
-    "train_dataset", "eval_dataset", "metric", "value", "unit",
+    "train_dataset", "eval_dataset", "metric", "value", "unit", "status",
 ]
 SUMMARY_COLUMNS = [
-    "run_id", "model", "strategy", "sequence", "seed", "metric", "unit",
-    "average_forgetting_pct", "average_performance", "spto",
+    "run_id", "model", "strategy", "sequence", "seed", "status", "metric", "unit",
+    "average_forgetting_pct", "average_performance", "spto", "missing",
 ]
+_CL = ("average_forgetting_pct", "average_performance", "spto")
 
 
 def long_table(rows: Iterable[dict[str, Any]]) -> pd.DataFrame:
-    """Tidy long format, one row per (run, stage, eval dataset, metric)."""
+    """Tidy long format, one row per (run, stage, eval dataset, metric), with the run's status."""
     df = pd.DataFrame(list(rows))
     if df.empty:
         return pd.DataFrame(columns=LONG_COLUMNS)
+    if "status" not in df:
+        df["status"] = ""
     return df[LONG_COLUMNS]
 
 
@@ -39,30 +42,46 @@ def run_matrix(df: pd.DataFrame, metric: str) -> tuple[np.ndarray, list[str]]:
     return result_matrix(rows, metric, datasets)[1:], datasets
 
 
-def summary_table(rows: Iterable[dict[str, Any]]) -> pd.DataFrame:
-    """One row per (run, metric) with Average Forgetting (%), Average Performance and SPTO.
-    Runs whose matrix is incomplete (a failed run) get NaN."""
-    df = pd.DataFrame(list(rows))
-    if df.empty:
-        return pd.DataFrame(columns=SUMMARY_COLUMNS)
+def missing_cells(A: np.ndarray) -> list[str]:
+    """The cells ``a_j^k`` (j <= k) the CL metrics need that ``A`` (``A[k-1, j-1]``) lacks."""
+    n = A.shape[0]
+    return [f"a_{j + 1}^{k + 1}" for k in range(n) for j in range(k + 1) if math.isnan(A[k, j])]
+
+
+def _summary_rows(run: dict[str, Any], rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One summary row per metric of one run; an incomplete matrix names its missing cells."""
+    datasets = list(run.get("datasets") or datasets_of(rows))
     out = []
-    for run_id, run_df in df.groupby("run_id", sort=False):
-        first = run_df.iloc[0]
-        for metric in METRICS:
-            if not (run_df["metric"] == metric).any():
-                continue
-            A, _ = run_matrix(run_df, metric)
-            try:
-                scores = summarize(A)
-            except ValueError:
-                scores = {k: math.nan for k in SUMMARY_COLUMNS[-3:]}
-            out.append(
-                {
-                    "run_id": run_id, "model": first["model"], "strategy": first["strategy"],
-                    "sequence": first["sequence"], "seed": first["seed"], "metric": metric,
-                    "unit": UNITS[metric], **scores,
-                }
-            )
+    for metric in METRICS:
+        A = result_matrix(rows, metric, datasets)[1:]
+        missing = missing_cells(A)
+        if missing:
+            scores = {k: math.nan for k in _CL}
+        else:
+            scores = summarize(A)
+        out.append({
+            "run_id": run["run_id"], "model": run["model"], "strategy": run["strategy"],
+            "sequence": run["sequence"], "seed": run["seed"], "status": run.get("status", ""),
+            "metric": metric, "unit": UNITS[metric], **scores, "missing": " ".join(missing),
+        })
+    return out
+
+
+def summary_table(rows: Iterable[dict[str, Any]],
+                  runs: Iterable[dict[str, Any]] | None = None) -> pd.DataFrame:
+    """One row per (run, metric) with Average Forgetting (%), Average Performance and SPTO, the
+    run's status, and ``missing``: the cells a_j^k an incomplete matrix lacks (its CL metrics are
+    NaN). With ``runs`` (the store's run rows) runs without any result are listed too."""
+    rows = list(rows)
+    by_run: dict[str, list[dict[str, Any]]] = {}
+    for row in rows:
+        by_run.setdefault(row["run_id"], []).append(row)
+    if runs is None:
+        runs = [{**group[0], "datasets": None} for group in by_run.values()]
+    out = []
+    for run in runs:
+        run = {**run, "run_id": run.get("run_id", run.get("id"))}
+        out += _summary_rows(run, by_run.get(run["run_id"], []))
     return pd.DataFrame(out, columns=SUMMARY_COLUMNS)
 
 
@@ -73,11 +92,12 @@ SEED_COLUMNS = [
 ]
 
 
-def seed_table(rows: Iterable[dict[str, Any]]) -> pd.DataFrame:
+def seed_table(rows: Iterable[dict[str, Any]],
+               runs: Iterable[dict[str, Any]] | None = None) -> pd.DataFrame:
     """One row per (model, strategy, sequence, metric): each CL metric's mean and sample standard
     deviation over the runs' seeds (:func:`uncle_bench.evaluation.aggregate.aggregate_seeds`);
     ``seeds`` counts the runs with a complete matrix."""
-    summary = summary_table(rows)
+    summary = summary_table(rows, runs)
     if summary.empty:
         return pd.DataFrame(columns=SEED_COLUMNS)
     out = []

@@ -414,7 +414,7 @@ class ResultStore:
 
     def long_rows(self, run_id: str | None = None) -> list[dict[str, Any]]:
         """Tidy rows: run_id, model, strategy, sequence, seed, stage, train_dataset, eval_dataset,
-        metric, value, unit (plus eval_index)."""
+        metric, value, unit, status (plus eval_index)."""
         stmt = (
             select(Result, Run)
             .join(Run, Run.id == Result.run_id)
@@ -439,6 +439,7 @@ class ResultStore:
                         "metric": res.metric,
                         "value": res.value,
                         "unit": res.unit,
+                        "status": run.status,
                     }
                 )
         return out
