@@ -3,6 +3,7 @@
 import pytest
 from sqlalchemy.exc import IntegrityError
 
+from uncle_bench.core.loader import load_registry
 from uncle_bench.results.store import ResultRow, ResultStore, normalize_url
 
 
@@ -57,3 +58,22 @@ def test_duplicate_inside_one_stage_rolls_back_the_whole_stage(tmp_path):
 def test_url_normalisation(tmp_path):
     assert normalize_url("sqlite:///:memory:") == "sqlite:///:memory:"
     assert normalize_url(str(tmp_path / "x.db")).startswith("sqlite:////")
+
+
+def test_a_run_records_threads_protocol_fingerprints_and_its_loss_history(tmp_path):
+    from uncle_bench.api.testing import contract_registry, tiny_config
+    from uncle_bench.engine.runner import run_sequence
+    from uncle_bench.evaluation.specs import PROTOCOL_VERSION
+
+    registry = contract_registry(strategies={"finetune": load_registry().strategy("finetune")})
+    db = str(tmp_path / "r.sqlite")
+    result = run_sequence(tiny_config("finetune", steps=4), db_url=db, workdir=tmp_path / "w",
+                          registry=registry)
+    store = ResultStore(db)
+    run = store.run(result.run_id)
+    assert run["num_threads"] == 1 and run["protocol_version"] == PROTOCOL_VERSION
+    assert sorted(run["data_fingerprints"]) == ["tiny-a", "tiny-b", "tiny-c"]
+    losses = store.loss_history(result.run_id)
+    assert {r["stage"] for r in losses} == {1, 2, 3}
+    assert {"total", "saturated"} <= {r["name"] for r in losses}
+    assert sorted({r["step"] for r in losses if r["stage"] == 1}) == [2, 4]  # log_every 2

@@ -55,7 +55,7 @@ from uncle_bench.engine.build import (
     plugin_provenance,
     resolve_device,
 )
-from uncle_bench.engine.config import RunConfig
+from uncle_bench.engine.config import RunConfig, stable_hash
 from uncle_bench.engine.identity import stage_key, untrained_key
 from uncle_bench.engine.lease import Lease
 from uncle_bench.engine.optim import adam, lr_at_step, make_optimizer
@@ -63,7 +63,7 @@ from uncle_bench.engine.stream import BatchStream, make_batch, resolve_crop
 from uncle_bench.engine.training import StageLog, train_stage
 from uncle_bench.evaluation.cl_metrics import summarize
 from uncle_bench.evaluation.errors import evaluate
-from uncle_bench.evaluation.specs import METRICS, UNITS
+from uncle_bench.evaluation.specs import METRICS, PROTOCOL_VERSION, UNITS
 from uncle_bench.ops.losses import unsupervised_loss
 from uncle_bench.results.matrix import result_matrices
 from uncle_bench.results.store import LeaseError, ResultRow, ResultStore
@@ -265,6 +265,9 @@ def _open_run(run: RunState, resume_id: str | None) -> None:
             torch_version=torch.__version__,
             device=describe_device(run.device),
             plugins=plugin_provenance(run.registry, config, run.names),
+            num_threads=torch.get_num_threads(),
+            protocol_version=PROTOCOL_VERSION,
+            data_fingerprints={a.name: stable_hash(a.fingerprint()) for a in run.adapters},
         )
     else:
         run.run_id = resume_id
@@ -426,7 +429,8 @@ def run_stage(run: RunState, k: int) -> None:
     run.store.write_stage(run.run_id, k, adapter.name, rows, stage_key=key, steps=log.steps,
                           wall_time_s=time.perf_counter() - t0,
                           checkpoint=checkpoint.relative_to(run.workdir).as_posix(),
-                          lease_owner=run.lease.owner if run.lease else None)
+                          lease_owner=run.lease.owner if run.lease else None,
+                          losses=log.loss_history)
     run.stage_keys.append(key)
     run.hooks.after_evaluate(run, k, rows)
     mae = {r.eval_dataset: r.value for r in rows if r.metric == "mae"}

@@ -8,7 +8,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["MetricSpec", "METRIC_SPECS", "METRICS", "UNITS", "LOWER_IS_BETTER", "spec"]
+#: version of the evaluation protocol (the metrics, each dataset's crop and depth range, the
+#: untrained stage 0, a_j^k from one checkpoint): results of different versions are never
+#: compared or aggregated together. Bump it when any of these changes.
+PROTOCOL_VERSION = "1"
+
+__all__ = ["PROTOCOL_VERSION", "MetricSpec", "METRIC_SPECS", "METRICS", "UNITS", "LOWER_IS_BETTER", "spec"]
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,7 @@ Tables:
 * ``runs``: one row per ``uncle-bench run`` with its provenance (harness version, plugins and
   their versions, the resolved config and its hash, seed, torch version, device, wall time).
 * ``stages``: one row per finished stage (its identity hash, steps, wall time, checkpoint).
+* ``losses``: the logged loss terms of every stage (what ``train.log_every`` read out).
 * ``results``: one row per a_j^k and metric. Unique on ``(run_id, stage, eval_dataset, metric)``:
   nothing is written twice. Stage 0 rows are the untrained model.
 
@@ -20,7 +21,7 @@ import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Mapping
 
 from sqlalchemy import (
     JSON,
@@ -92,6 +93,11 @@ class Run(Base):
     plugins: Mapped[list] = mapped_column(JSON)
     wall_time_s: Mapped[float | None] = mapped_column(Float, nullable=True)
     #: who executes the run now (``host:pid:token``) and when it last said so (see :class:`Lease`)
+    #: torch threads, the evaluation protocol version and each dataset's content fingerprint
+    #: (hash): part of a result's identity (results of other values are never mixed)
+    num_threads: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    protocol_version: Mapped[str | None] = mapped_column(String(16), nullable=True)
+    data_fingerprints: Mapped[dict | None] = mapped_column(JSON, nullable=True)
     lease_owner: Mapped[str | None] = mapped_column(String(128), nullable=True)
     lease_heartbeat: Mapped[dt.datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
 
@@ -109,6 +115,21 @@ class StageRow(Base):
     wall_time_s: Mapped[float] = mapped_column(Float)
     checkpoint: Mapped[str | None] = mapped_column(String(1024), nullable=True)
     finished_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=_now)
+
+
+class LossRow(Base):
+    """One logged loss term of one stage: the mean of ``name`` over the ``train.log_every``
+    steps up to ``step`` (``total``, each term, a strategy's own terms, ``saturated``)."""
+
+    __tablename__ = "losses"
+    __table_args__ = (UniqueConstraint("run_id", "stage", "step", "name", name="uq_loss"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    run_id: Mapped[str] = mapped_column(ForeignKey("runs.id"), index=True)
+    stage: Mapped[int] = mapped_column(Integer)
+    step: Mapped[int] = mapped_column(Integer)
+    name: Mapped[str] = mapped_column(String(64))
+    value: Mapped[float] = mapped_column(Float)
 
 
 class Result(Base):
@@ -149,7 +170,9 @@ def normalize_url(url_or_path: str) -> str:
 
 
 #: columns added after the first release, with their SQL type: added to an older database on open
-_MIGRATIONS = {"runs": {"lease_owner": "VARCHAR(128)", "lease_heartbeat": "TIMESTAMP"}}
+_MIGRATIONS = {"runs": {"lease_owner": "VARCHAR(128)", "lease_heartbeat": "TIMESTAMP",
+                        "num_threads": "INTEGER", "protocol_version": "VARCHAR(16)",
+                        "data_fingerprints": "JSON"}}
 #: run states: a run is ``running`` while a process holds its lease
 STATUSES = ("running", "complete", "failed", "interrupted")
 
@@ -281,6 +304,7 @@ class ResultStore:
         wall_time_s: float,
         checkpoint: str | None = None,
         lease_owner: str | None = None,
+        losses: Iterable[tuple[int, Mapping[str, float]]] = (),
     ) -> None:
         """Write one stage's result rows and its stage record in one transaction; with
         ``lease_owner``, only while that owner holds the run's lease (else :class:`LeaseError`)."""
@@ -304,6 +328,10 @@ class ResultStore:
                     checkpoint=checkpoint,
                 )
             )
+            for step, values in losses:
+                for name, value in values.items():
+                    session.add(LossRow(run_id=run_id, stage=stage, step=int(step), name=name,
+                                        value=float(value)))
             for row in rows:
                 session.add(
                     Result(
@@ -388,6 +416,15 @@ class ResultStore:
         with self.engine.begin() as conn:
             conn.execute(update(Run).where(Run.id == run_id).where(Run.lease_owner == owner)
                          .values(lease_owner=None, lease_heartbeat=None))
+
+    def loss_history(self, run_id: str | None = None) -> list[dict[str, Any]]:
+        """Logged loss terms: ``run_id, stage, step, name, value`` rows, in order."""
+        stmt = select(LossRow).order_by(LossRow.run_id, LossRow.stage, LossRow.step, LossRow.name)
+        if run_id is not None:
+            stmt = stmt.where(LossRow.run_id == run_id)
+        with Session(self.engine) as session:
+            return [{"run_id": r.run_id, "stage": r.stage, "step": r.step, "name": r.name,
+                     "value": r.value} for r in session.scalars(stmt)]
 
     def run(self, run_id: str) -> dict[str, Any] | None:
         """One run's row, or ``None``."""
