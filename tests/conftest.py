@@ -54,3 +54,15 @@ def _hermetic_data_cache(tmp_path_factory):
         os.environ.pop("UNCLE_BENCH_DATA", None)
     else:
         os.environ["UNCLE_BENCH_DATA"] = old
+
+
+@pytest.fixture(autouse=True)
+def _keep_torch_threads():
+    """The runner sets the process's torch thread count (``num_threads``); give every test the
+    count it started with, so one test's runs do not change another's float rounding."""
+    import torch
+
+    threads = torch.get_num_threads()
+    yield
+    if torch.get_num_threads() != threads:
+        torch.set_num_threads(threads)

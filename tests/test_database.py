@@ -65,10 +65,16 @@ def test_a_run_records_threads_protocol_fingerprints_and_its_loss_history(tmp_pa
     from uncle_bench.engine.runner import run_sequence
     from uncle_bench.evaluation.specs import PROTOCOL_VERSION
 
+    import torch
+
     registry = contract_registry(strategies={"finetune": load_registry().strategy("finetune")})
     db = str(tmp_path / "r.sqlite")
-    result = run_sequence(tiny_config("finetune", steps=4), db_url=db, workdir=tmp_path / "w",
-                          registry=registry)
+    threads = torch.get_num_threads()
+    try:
+        result = run_sequence(tiny_config("finetune", steps=4), db_url=db,
+                              workdir=tmp_path / "w", registry=registry)
+    finally:
+        torch.set_num_threads(threads)  # the runner sets the process's thread count
     store = ResultStore(db)
     run = store.run(result.run_id)
     assert run["num_threads"] == 1 and run["protocol_version"] == PROTOCOL_VERSION

@@ -42,9 +42,14 @@ def test_builtins_load_through_entry_points():
     assert registry.sequence("synthetic-nyu_v2-scannet-void") == [
         "synthetic-nyu_v2", "synthetic-scannet", "synthetic-void",
     ]
-    for kind in ("models", "strategies", "datasets", "sequences"):
+    builtin = {src for src in registry.plugins if src.distribution == HARNESS_DISTRIBUTION}
+    assert {src.entry_point for src in builtin} >= {"builtin-models", "builtin-strategies",
+                                                    "builtin-datasets", "builtin-sequences"}
+    for kind in ("models", "datasets", "sequences"):
         for name in registry.names(kind):
             assert registry.entry(kind, name).source.distribution == HARNESS_DISTRIBUTION
+    for name in ("finetune", "ewc", "lwf", "replay", "cmp", "ancl"):
+        assert registry.entry("strategies", name).source.distribution == HARNESS_DISTRIBUTION
     assert not registry.failures
 
 
@@ -155,6 +160,8 @@ def test_pyproject_lists_every_plugin_package(repo_root):
     listed = set(data["tool"]["setuptools"]["packages"])
     found = set()
     for init in (repo_root / "plugins").rglob("__init__.py"):
+        if "examples" in init.relative_to(repo_root / "plugins").parts:
+            continue  # plugins/examples/ holds separate pip packages with their own pyproject
         rel = init.parent.relative_to(repo_root / "plugins")
         found.add(".".join(["uncle_bench_plugins", *rel.parts]))
     for init in (repo_root / "uncle_bench").rglob("__init__.py"):

@@ -118,7 +118,7 @@ def roundtrip(state):
     buffer = io.BytesIO()
     torch.save(state, buffer)
     buffer.seek(0)
-    return torch.load(buffer, weights_only=False)
+    return torch.load(buffer, weights_only=True)
 
 
 # --------------------------------------------------------------------------------------------
@@ -718,7 +718,7 @@ def test_strategy_runs_through_the_runner_and_resumes(tmp_path, monkeypatch, nam
     reference = run_sequence(config, db_url=str(tmp_path / "ref.sqlite"), workdir=tmp_path / "w", registry=registry)
     for metric, matrix in reference.matrices.items():
         assert not np.isnan(matrix[1:]).any(), metric
-    ckpt = torch.load(tmp_path / "w" / "runs" / reference.run_id / "stage-3.pt", weights_only=False)
+    ckpt = torch.load(tmp_path / "w" / "runs" / reference.run_id / "stage-3.pt", weights_only=True)
     state = ckpt["strategy"]
     if name in ("ewc", "ancl"):
         assert state["fisher_stages"] == [1, 2, 3] and state["in_stage"] is None

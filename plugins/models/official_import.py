@@ -253,9 +253,15 @@ def read_official_file(path: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise FileNotFoundError(f"official checkpoint not found: {path}")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # corrupt or not a torch file
-        raise OfficialCheckpointError(f"{path}: cannot be read by torch.load: {exc}") from None
+        # tensors and plain containers only: an official file is a dict of state dicts and a
+        # step count, and nothing in a downloaded file is unpickled
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # corrupt, not a torch file, or it holds other pickled objects
+        raise OfficialCheckpointError(
+            f"{path}: cannot be read by torch.load(weights_only=True) (tensors and plain "
+            f"containers only; re-save its state dicts with torch.save): "
+            f"{str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__}"
+        ) from None
     if not isinstance(payload, dict):
         raise OfficialCheckpointError(
             f"{path}: not an official checkpoint (a {type(payload).__name__})"

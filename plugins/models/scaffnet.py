@@ -157,7 +157,13 @@ def load_scaffnet_weights(scaffnet: ScaffNet, path: str | Path) -> dict[str, Any
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"ScaffNet checkpoint not found: {path}")
-    payload = torch.load(path, map_location="cpu", weights_only=False)
+    try:  # tensors and plain containers only: nothing in the file is unpickled
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # corrupt, not a torch file, or it holds other pickled objects
+        raise ValueError(
+            f"{path}: cannot be read by torch.load(weights_only=True) (tensors and plain "
+            f"containers only): {str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__}"
+        ) from None
     if not isinstance(payload, dict):
         raise ValueError(f"{path}: not a ScaffNet checkpoint (a {type(payload).__name__})")
     if payload.get("model") == SCAFFNET_CHECKPOINT_KIND and "state_dict" in payload:

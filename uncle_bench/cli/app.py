@@ -9,10 +9,12 @@ import typer
 
 from uncle_bench.cli.common import fail
 from uncle_bench.cli.info_cmd import info
+from uncle_bench.cli.leaderboard_cmd import leaderboard_app
 from uncle_bench.cli.predict_cmd import predict
 from uncle_bench.cli.registry_cmds import ls, plugins
 from uncle_bench.cli.report_cmd import report
 from uncle_bench.cli.run_cmd import run
+from uncle_bench.cli.submit_cmd import submit_cmd, verify_cmd
 from uncle_bench.core.checkpoint import CheckpointError
 from uncle_bench.core.loader import get_registry
 from uncle_bench.core.options import OptionsError
@@ -34,11 +36,15 @@ def _options(
 
 #: the core commands, in the order ``--help`` lists them
 _COMMANDS = {"ls": ls, "plugins": plugins, "run": run, "report": report, "info": info,
-             "predict": predict}
+             "predict": predict, "submit": submit_cmd, "verify-bundle": verify_cmd}
 for _name, _command in _COMMANDS.items():
     app.command(_name)(_command)
+#: the core command groups (``uncle-bench leaderboard build``)
+_GROUPS = {"leaderboard": leaderboard_app}
+for _name, _group in _GROUPS.items():
+    app.add_typer(_group, name=_name)
 
-CORE_COMMANDS = set(_COMMANDS)
+CORE_COMMANDS = set(_COMMANDS) | set(_GROUPS)
 
 
 def _clashing_command(message: str):

@@ -1,20 +1,26 @@
 """``uncle-bench report``: the stored results as a table, over
-:func:`uncle_bench.reporting.tables.long_table` / :func:`~uncle_bench.reporting.tables.summary_table`."""
+:func:`uncle_bench.reporting.tables.long_table` / :func:`~uncle_bench.reporting.tables.summary_table`
+/ :func:`~uncle_bench.reporting.tables.seed_table`, and the paper's tables
+(:func:`uncle_bench.reporting.paper_table.build_tables`, rendered by
+:func:`uncle_bench.reporting.render.render_tables`)."""
 
 from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Optional
+from typing import List, Optional
 
 import typer
 
 from uncle_bench.cli.common import DEFAULT_DB, fail
 
-__all__ = ["report", "TABLES", "FORMATS"]
+__all__ = ["report", "TABLES", "FORMATS", "PAPER_FORMATS"]
 
-TABLES = ("long", "summary", "seeds")
+TABLES = ("long", "summary", "seeds", "paper")
+#: formats of the long, summary and seeds tables
 FORMATS = ("csv", "json", "markdown")
+#: formats of ``--table paper``; ``latex``, ``md`` and ``html`` imply it
+PAPER_FORMATS = ("latex", "md", "csv", "html")
 
 
 def _read(db: str, run_id: str | None) -> tuple[list, list]:
@@ -58,25 +64,90 @@ def _render(df, fmt: str) -> str:
         return df.to_json(orient="records", indent=2) + "\n"
     if fmt == "markdown":
         return df.to_string(index=False) + "\n"
-    fail(f"unknown --format {fmt!r}; expected {', '.join(FORMATS)}")
+    fail(f"unknown --format {fmt!r}; expected {', '.join(FORMATS)} "
+         f"(or {', '.join(PAPER_FORMATS)} with --table paper)")
 
 
-def _warn_incomplete(runs: list) -> None:
+def _paper(rows: list, runs: list, fmt: str, sequences: list[str] | None, db: str) -> str:
+    from uncle_bench.reporting.paper_table import TableError, build_tables
+    from uncle_bench.reporting.render import render_tables
+
+    fmt = "md" if fmt == "markdown" else fmt
+    if fmt not in PAPER_FORMATS:
+        fail(f"--table paper: unknown --format {fmt!r}; expected {', '.join(PAPER_FORMATS)}")
+    try:
+        tables = build_tables(rows, runs, sequences=sequences)
+    except TableError as exc:
+        fail(f"{exc} in {db}")
+    if not tables:
+        fail(f"no complete runs in {db}", code=1)
+    for table in tables:
+        for row in table.rows:
+            if row.repeats:
+                typer.echo(f"note: {table.sequence} {row.model} {row.strategy}: runs "
+                           f"{', '.join(row.repeats)} repeat a seed of an earlier run and are "
+                           "left out", err=True)
+    return render_tables(tables, fmt)
+
+
+def _warn_incomplete(runs: list, paper: bool) -> None:
     for run in runs:
         if run["status"] != "complete":
-            typer.echo(f"note: run {run['run_id']} is {run['status']}; its missing cells are "
-                       "listed in --table summary", err=True)
+            where = ("left out of the paper tables" if paper else
+                     "its missing cells are listed in --table summary")
+            typer.echo(f"note: run {run['run_id']} is {run['status']}; {where}", err=True)
+
+
+def _write(text: str, out: Path | None) -> None:
+    if out is None:
+        sys.stdout.write(text)
+        return
+    from uncle_bench.core.atomic import atomic_write_bytes
+
+    if out.is_dir():
+        fail(f"--out {out}: is a directory, expected a file path")
+    try:
+        atomic_write_bytes(text.encode("utf-8"), out)
+    except OSError as exc:
+        fail(f"--out {out}: cannot write ({exc.strerror or exc})")
 
 
 def report(
     db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL or SQLite file path"),
-    fmt: str = typer.Option("csv", "--format", help="csv | json | markdown"),
-    table: str = typer.Option("long", "--table", help="long | summary | seeds"),
+    fmt: str = typer.Option("csv", "--format",
+                            help="csv | json | markdown; with --table paper: latex | md | csv | "
+                                 "html (latex, md and html imply --table paper)"),
+    table: Optional[str] = typer.Option(None, "--table",
+                                        help="long (default) | summary | seeds | paper"),
     run_id: Optional[str] = typer.Option(None, "--run", help="only this run"),
+    sequences: Optional[List[str]] = typer.Option(None, "--sequence",
+                                                  help="only this sequence (repeatable)"),
+    out: Optional[Path] = typer.Option(None, "--out", help="write to this file (atomically) "
+                                                           "instead of stdout"),
 ) -> None:
     """Print results: tidy long rows (with each run's status), one summary row per (run, metric)
-    naming the cells an incomplete run lacks, or mean ± sd over seeds."""
+    naming the cells an incomplete run lacks, mean ± sd over seeds, or the paper's tables (a
+    table per sequence, rows model × strategy, Average Forgetting / Average Performance / SPTO
+    over MAE, RMSE, iMAE, iRMSE; complete runs only, never mixing versions, presets or thread
+    counts)."""
+    if table is None:
+        table = "paper" if fmt in ("latex", "md", "html") else "long"
+    if table not in TABLES:
+        fail(f"unknown --table {table!r}; expected {', '.join(TABLES)}")
+    if table != "paper" and fmt in ("latex", "md", "html"):
+        fail(f"--format {fmt} is a paper-table format; use --table paper (or leave --table out)")
     rows, runs = _read(db, run_id)
-    df = _table(rows, runs, table)
-    _warn_incomplete(runs)
-    sys.stdout.write(_render(df, fmt))
+    if sequences:
+        wanted = set(sequences)
+        runs = [r for r in runs if r["sequence"] in wanted]
+        rows = [r for r in rows if r["sequence"] in wanted]
+        if table != "paper":
+            missing = sorted(wanted - {r["sequence"] for r in runs})
+            if missing:
+                fail(f"no runs of sequence {', '.join(missing)} in {db}")
+    if table == "paper":
+        text = _paper(rows, runs, fmt, list(sequences) if sequences else None, db)
+    else:
+        text = _render(_table(rows, runs, table), fmt)
+    _warn_incomplete(runs, table == "paper")
+    _write(text, out)

@@ -15,8 +15,11 @@ Two kinds of file, each a ``torch.save`` dict written atomically (:mod:`uncle_be
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
+import pickle
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -55,15 +58,61 @@ class ModelWeights:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+def _legacy_globals():
+    """A context in which ``torch.load(weights_only=True)`` may also build numpy arrays, and
+    nothing else: stage checkpoints written before the RNG state became plain values hold one
+    (numpy's RNG key). An array is data (no code runs to build it), so those checkpoints stay
+    resumable without unpickling anything else. (torch < 2.5 has no allow-list: nothing extra.)"""
+    if not hasattr(torch.serialization, "safe_globals"):
+        return contextlib.nullcontext()
+    import numpy as np
+
+    try:
+        from numpy._core.multiarray import _reconstruct as reconstruct
+    except ImportError:  # numpy < 2
+        from numpy.core.multiarray import _reconstruct as reconstruct
+    allowed: list = [reconstruct, np.ndarray, np.dtype, type(np.dtype(np.uint32))]
+    if tuple(int(p) for p in re.findall(r"\d+", torch.__version__)[:2]) >= (2, 6):
+        # a checkpoint pickled under the other numpy major names the function by its old path
+        allowed += [(reconstruct, "numpy.core.multiarray._reconstruct"),
+                    (reconstruct, "numpy._core.multiarray._reconstruct")]
+    return torch.serialization.safe_globals(allowed)
+
+
+def _unsafe_globals(path: Path) -> list[str]:
+    """The objects other than tensors and plain containers that the file would build."""
+    try:
+        return list(torch.serialization.get_unsafe_globals_in_checkpoint(path))
+    except Exception:  # noqa: BLE001 - not a torch file at all
+        return []
+
+
 def _load(path: str | os.PathLike, map_location: Any = "cpu") -> Any:
+    """``torch.load(path, weights_only=True)``: tensors and plain containers only, never
+    arbitrary pickled objects (a file that needs them is refused, naming them)."""
     path = Path(path)
     if path.is_dir():
         raise CheckpointError(f"{path}: is a directory, expected an uncle-bench checkpoint file")
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {path} does not exist")
     try:
-        return torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - pickle, zip and EOF errors all mean "not readable"
+        with _legacy_globals():
+            return torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        names = _unsafe_globals(path)
+        if not names:
+            found = re.search(r"WeightsUnpickler error:\s*(\S[^\n]*)", str(exc))
+            reason = found.group(1) if found else str(exc).splitlines()[0]
+            raise CheckpointError(
+                f"{path}: not a readable checkpoint (UnpicklingError: {reason[:120]})"
+            ) from None
+        shown = ", ".join(names[:5]) + (f" and {len(names) - 5} more" if len(names) > 5 else "")
+        raise CheckpointError(
+            f"{path}: holds objects other than tensors and plain containers ({shown}); "
+            "uncle-bench reads checkpoints with torch.load(weights_only=True) and never "
+            "unpickles such objects"
+        ) from None
+    except Exception as exc:  # noqa: BLE001 - zip and EOF errors all mean "not readable"
         raise CheckpointError(
             f"{path}: not a readable checkpoint ({type(exc).__name__}: {str(exc)[:120]})"
         ) from None

@@ -351,6 +351,10 @@ class CLStrategy(abc.ABC):
 
     name: ClassVar[str]
     Params: ClassVar[type[StrategyParams]] = StrategyParams
+    #: ``True`` for a method that uses the identity of the dataset at test time (e.g. one head or
+    #: adapter per dataset, chosen by the evaluated dataset's name): the leaderboard ranks such
+    #: runs on a separate "dataset-identity track", never together with the others.
+    uses_dataset_identity: ClassVar[bool] = False
 
     def __init__(self, params: StrategyParams | Mapping[str, Any] | None = None):
         if params is None or isinstance(params, Mapping):

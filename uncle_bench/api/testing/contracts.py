@@ -153,7 +153,8 @@ def _check_state(strategy: CLStrategy, strategy_cls: type, params, subject: str)
         buffer = io.BytesIO()
         torch.save(state, buffer)
         buffer.seek(0)
-        loaded = torch.load(buffer, weights_only=False)  # as the runner reads a stage checkpoint
+        # as the runner reads a stage checkpoint: tensors and plain containers only
+        loaded = torch.load(buffer, weights_only=True)
     except Exception as exc:  # noqa: BLE001
         raise _fail(subject, check, f"state_dict() after the run does not survive torch.save/"
                     f"torch.load: {type(exc).__name__}: {exc}") from exc

@@ -1,0 +1,65 @@
+"""``uncle-bench leaderboard build``: the static leaderboard site, over
+:func:`uncle_bench.reporting.site.build_leaderboard`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from uncle_bench.cli.common import DEFAULT_DB, fail
+
+__all__ = ["leaderboard_app", "build"]
+
+leaderboard_app = typer.Typer(no_args_is_help=True, add_completion=False,
+                              help="The static HTML leaderboard.")
+
+
+@leaderboard_app.callback()
+def _leaderboard() -> None:
+    """The static HTML leaderboard: ``uncle-bench leaderboard build --out DIR``."""
+
+
+@leaderboard_app.command("build")
+def build(
+    out: Path = typer.Option(..., "--out", help="folder to write the site to (new, empty, or an "
+                             "earlier build)"),
+    db: Optional[str] = typer.Option(None, "--db", help="SQLAlchemy URL or SQLite file path "
+                                     f"(default {DEFAULT_DB} when --bundles is not given)"),
+    bundles: Optional[Path] = typer.Option(None, "--bundles",
+                                           help="folder of submission bundles (*.json)"),
+    depth_maps: bool = typer.Option(False, "--depth-maps",
+                                    help="predicted depth maps per stage from the checkpoints "
+                                    "(needs --workdir)"),
+    workdir: Optional[Path] = typer.Option(None, "--workdir",
+                                           help="the runs' --workdir (their stage checkpoints)"),
+    samples: int = typer.Option(2, "--samples", min=1,
+                                help="evaluation frames per dataset for --depth-maps"),
+    tables: str = typer.Option("site", "--tables",
+                               help="site | paper: the sequence pages' tables (paper: the "
+                               "paper's layout, uncle_bench.reporting.paper_table)"),
+) -> None:
+    """Write a static site (no network needed to view it): an index of the sequences, a page
+    per sequence with sortable tables per track, and a page per run with its a_j^k heatmap,
+    error progression, loss history, provenance and a CSV of its rows."""
+    from uncle_bench.reporting.site import DepthMapOptions, LeaderboardError, build_leaderboard
+
+    if depth_maps and workdir is None:
+        fail("--depth-maps needs --workdir DIR (the folder with the runs' stage checkpoints)")
+    if workdir is not None and not depth_maps:
+        fail("--workdir is only used with --depth-maps")
+    if workdir is not None and not workdir.is_dir():
+        fail(f"--workdir {workdir}: not a folder")
+    if db is None and bundles is None:
+        db = DEFAULT_DB
+    options = DepthMapOptions(workdir, samples) if depth_maps and workdir is not None else None
+    try:
+        summary = build_leaderboard(out, db=db, bundles=bundles, depth_maps=options,
+                                    tables=tables)
+    except LeaderboardError as exc:
+        fail(str(exc))
+    for note in summary.notes:
+        typer.echo(f"note: {note}", err=True)
+    typer.echo(f"wrote {len(summary.pages)} pages ({summary.runs} runs) to {out}; "
+               f"open {out / 'index.html'}")

@@ -1,0 +1,105 @@
+"""The static leaderboard site (``uncle-bench leaderboard build``).
+
+* :mod:`.data`: the runs to show (from a results database and/or submission bundles), which runs
+  are seeds of one entry (:func:`comparability_key`) and which track a run is on.
+* :mod:`.ranking`: the sortable tables (the site's own, or the paper tables).
+* :mod:`.svg`: the pictures (heatmap, line plots), drawn as SVG here.
+* :mod:`.build`: the pages, from the jinja2 templates in ``uncle_bench_leaderboard``.
+* :mod:`.depth_maps`: predicted depth maps per stage from the checkpoints (optional).
+
+The site needs no network: its only assets are ``static/site.css`` and ``static/sort.js``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from uncle_bench.core.registry import Registries
+from uncle_bench.reporting.site.build import (
+    TABLE_STYLES,
+    DepthMapOptions,
+    SiteSummary,
+    build_site,
+    page_name,
+)
+from uncle_bench.reporting.site.data import (
+    IDENTITY_TRACK,
+    STANDARD_TRACK,
+    TRACKS,
+    LeaderboardError,
+    SiteRun,
+    comparability_key,
+    merge_runs,
+    runs_from_bundles,
+    runs_from_store,
+    track_of,
+)
+
+__all__ = [
+    "IDENTITY_TRACK",
+    "STANDARD_TRACK",
+    "TRACKS",
+    "DepthMapOptions",
+    "LeaderboardError",
+    "SiteRun",
+    "SiteSummary",
+    "TABLE_STYLES",
+    "build_site",
+    "build_leaderboard",
+    "collect_runs",
+    "comparability_key",
+    "merge_runs",
+    "page_name",
+    "runs_from_bundles",
+    "runs_from_store",
+    "track_of",
+]
+
+
+def _shown(url: str) -> str:
+    """A database for the footer: the file name of an SQLite file, else the dialect only (a URL
+    may hold a password)."""
+    from uncle_bench.results.store import normalize_url
+
+    url = normalize_url(url)
+    if url.startswith("sqlite:///"):
+        return f"database {Path(url[len('sqlite:///'):]).name}"
+    return f"database ({url.split(':', 1)[0]})"
+
+
+def collect_runs(db: str | None = None, bundles: str | Path | None = None, *,
+                 registry: Registries | None = None) -> tuple[list[SiteRun], list[str], list[str]]:
+    """``(runs, sources, notes)`` from the database ``db`` (SQLAlchemy URL or SQLite path; it must
+    exist) and/or the bundle folder ``bundles``; a run in both is shown once (the database's)."""
+    from uncle_bench.results.store import ResultStore, normalize_url
+
+    groups, sources = [], []
+    if db is not None:
+        url = normalize_url(db)
+        if url.startswith("sqlite:///") and not Path(url[len("sqlite:///"):]).exists():
+            raise LeaderboardError(f"--db {db}: results database does not exist")
+        store = ResultStore(db)
+        try:
+            groups.append(runs_from_store(store, registry))
+        finally:
+            store.close()
+        sources.append(_shown(db))
+    if bundles is not None:
+        groups.append(runs_from_bundles(bundles, registry))
+        sources.append(f"bundles in {Path(bundles).name}")
+    runs, notes = merge_runs(*groups)
+    return runs, sources, notes
+
+
+def build_leaderboard(out: str | Path, *, db: str | None = None,
+                      bundles: str | Path | None = None, registry: Registries | None = None,
+                      depth_maps: DepthMapOptions | None = None,
+                      tables: str = "site") -> SiteSummary:
+    """:func:`collect_runs` then :func:`build_site`: what ``uncle-bench leaderboard build`` does."""
+    if registry is None:
+        from uncle_bench.core.loader import get_registry
+
+        registry = get_registry()
+    runs, sources, notes = collect_runs(db, bundles, registry=registry)
+    return build_site(out, runs, registry=registry, depth_maps=depth_maps, sources=sources,
+                      notes=notes, tables=tables)
