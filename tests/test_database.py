@@ -83,3 +83,35 @@ def test_a_run_records_threads_protocol_fingerprints_and_its_loss_history(tmp_pa
     assert {r["stage"] for r in losses} == {1, 2, 3}
     assert {"total", "saturated"} <= {r["name"] for r in losses}
     assert sorted({r["step"] for r in losses if r["stage"] == 1}) == [2, 4]  # log_every 2
+
+
+def test_report_shows_runs_with_provenance_and_the_loss_history(tmp_path):
+    import csv
+    import io
+
+    import torch
+    from typer.testing import CliRunner
+
+    from uncle_bench.api.testing import contract_registry, tiny_config
+    from uncle_bench.cli import app
+    from uncle_bench.engine.runner import run_sequence
+
+    registry = contract_registry(strategies={"ewc": load_registry().strategy("ewc")})
+    db = str(tmp_path / "r.sqlite")
+    threads = torch.get_num_threads()
+    try:
+        run = run_sequence(tiny_config("ewc", steps=4), db_url=db, workdir=tmp_path / "w",
+                           registry=registry)
+    finally:
+        torch.set_num_threads(threads)
+    runner = CliRunner()
+    runs = list(csv.DictReader(io.StringIO(
+        runner.invoke(app, ["report", "--db", db, "--table", "runs"]).stdout)))
+    assert [r["run_id"] for r in runs] == [run.run_id]
+    assert runs[0]["num_threads"] == "1" and runs[0]["protocol_version"] == "1"
+    assert "strategies:ewc=uncle-bench-testing" in runs[0]["plugins"]
+    losses = list(csv.DictReader(io.StringIO(
+        runner.invoke(app, ["report", "--db", db, "--table", "losses"]).stdout)))
+    names = {r["name"] for r in losses}
+    assert {"total", "saturated", "ewc"} <= names  # the strategy's own term is there too
+    assert {r["stage"] for r in losses} == {"1", "2", "3"}

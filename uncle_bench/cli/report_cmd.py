@@ -16,7 +16,7 @@ from uncle_bench.cli.common import DEFAULT_DB, fail
 
 __all__ = ["report", "TABLES", "FORMATS", "PAPER_FORMATS"]
 
-TABLES = ("long", "summary", "seeds", "paper")
+TABLES = ("long", "summary", "seeds", "paper", "runs", "losses")
 #: formats of the long, summary and seeds tables
 FORMATS = ("csv", "json", "markdown")
 #: formats of ``--table paper``; ``latex``, ``md`` and ``html`` imply it
@@ -40,14 +40,27 @@ def _read(db: str, run_id: str | None) -> tuple[list, list]:
                 fail(f"run {run_id} not found in {db}")
         if not runs:
             fail(f"no runs in {db}", code=1)
-        return store.long_rows(run_id), [{**r, "run_id": r["id"]} for r in runs]
+        runs = [{**r, "run_id": r["id"]} for r in runs]
+        for run in runs:  # the loss history, for --table losses
+            run["losses"] = store.loss_history(run["id"])
+        return store.long_rows(run_id), runs
     finally:
         store.close()
 
 
 def _table(rows: list, runs: list, table: str):
-    from uncle_bench.reporting.tables import long_table, seed_table, summary_table
+    from uncle_bench.reporting.tables import (
+        long_table,
+        loss_table,
+        runs_table,
+        seed_table,
+        summary_table,
+    )
 
+    if table == "runs":
+        return runs_table(runs)
+    if table == "losses":
+        return loss_table(runs)
     if table == "long":
         return long_table(rows)
     if table == "summary":

@@ -112,6 +112,38 @@ def seed_table(rows: Iterable[dict[str, Any]],
     return pd.DataFrame(out, columns=SEED_COLUMNS)
 
 
+RUN_COLUMNS = [
+    "run_id", "model", "strategy", "sequence", "seed", "preset", "status", "harness_version",
+    "protocol_version", "torch_version", "num_threads", "device", "wall_time_s", "plugins",
+    "config_hash",
+]
+LOSS_COLUMNS = ["run_id", "model", "strategy", "stage", "step", "name", "value"]
+
+
+def runs_table(runs: Iterable[dict[str, Any]]) -> pd.DataFrame:
+    """One row per run with its provenance; ``plugins`` lists each plugin the run used as
+    ``kind:name=distribution version``."""
+    out = []
+    for run in runs:
+        plugins = " ".join(f"{p['kind']}:{p['name']}={p['distribution']} {p['version']}"
+                           for p in run.get("plugins") or [])
+        out.append({**{c: run.get(c) for c in RUN_COLUMNS}, "run_id": run.get("run_id", run.get("id")),
+                    "plugins": plugins})
+    return pd.DataFrame(out, columns=RUN_COLUMNS)
+
+
+def loss_table(runs: Iterable[dict[str, Any]]) -> pd.DataFrame:
+    """The logged loss terms of every run (``total``, each term, a strategy's own terms such as
+    ``ewc``, ``saturated``): one row per (run, stage, step, term), from ``run["losses"]``
+    (:meth:`~uncle_bench.results.store.ResultStore.loss_history`)."""
+    out = [
+        {"run_id": r["run_id"], "model": run["model"], "strategy": run["strategy"],
+         "stage": r["stage"], "step": r["step"], "name": r["name"], "value": r["value"]}
+        for run in runs for r in run.get("losses") or []
+    ]
+    return pd.DataFrame(out, columns=LOSS_COLUMNS)
+
+
 def format_matrix(matrix: np.ndarray, datasets: list[str], metric: str) -> str:
     """Text table: rows = evaluated dataset j, columns = untrained, after stage 1..N."""
     n = len(datasets)
