@@ -61,11 +61,11 @@ def test_url_normalisation(tmp_path):
 
 
 def test_a_run_records_threads_protocol_fingerprints_and_its_loss_history(tmp_path):
+    import torch
+
     from uncle_bench.api.testing import contract_registry, tiny_config
     from uncle_bench.engine.runner import run_sequence
     from uncle_bench.evaluation.specs import PROTOCOL_VERSION
-
-    import torch
 
     registry = contract_registry(strategies={"finetune": load_registry().strategy("finetune")})
     db = str(tmp_path / "r.sqlite")
