@@ -245,11 +245,18 @@ class ResultStore:
 
             @event.listens_for(self.engine, "connect")
             def _pragmas(dbapi_conn, _record):  # pragma: no cover - trivial
+                # transactions start with BEGIN IMMEDIATE (below): a read that later writes
+                # would otherwise fail with "database is locked" instead of waiting its turn
+                dbapi_conn.isolation_level = None
                 cur = dbapi_conn.cursor()
                 cur.execute("PRAGMA busy_timeout=60000")
                 cur.execute("PRAGMA foreign_keys=ON")
                 cur.execute("PRAGMA journal_mode=WAL")
                 cur.close()
+
+            @event.listens_for(self.engine, "begin")
+            def _begin(conn):  # pragma: no cover - trivial
+                conn.exec_driver_sql("BEGIN IMMEDIATE")
 
         try:
             self._create_schema()
