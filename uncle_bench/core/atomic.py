@@ -34,12 +34,6 @@ def ensure_free_space(path: str | os.PathLike, nbytes: int) -> None:
         )
 
 
-def temporary_files(path: str | os.PathLike) -> list[Path]:
-    """The temporary files an interrupted atomic write of ``path`` may have left."""
-    path = Path(path)
-    return sorted(path.parent.glob(f".{path.name}.*.tmp"))
-
-
 def _atomic_replace(path: str | os.PathLike, write) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -374,14 +374,6 @@ class ResultStore:
             run.finished_at = _now()
             run.lease_owner, run.lease_heartbeat = None, None
 
-    def mark_running(self, run_id: str) -> None:
-        """Set a run back to ``running`` (use :meth:`acquire_lease`, which also does this)."""
-        with Session(self.engine) as session, session.begin():
-            run = session.get(Run, run_id)
-            if run is None:
-                raise KeyError(f"no run {run_id!r} in {self.shown}")
-            run.status = "running"
-
     # -- leases -------------------------------------------------------------------------------
 
     def acquire_lease(self, run_id: str, owner: str, stale_after_s: float) -> None:
