@@ -210,6 +210,40 @@ _WRITER = textwrap.dedent(
 )
 
 
+def test_opening_waits_while_another_connection_writes_to_a_rollback_journal_file(tmp_path):
+    """SQLite refuses to switch to WAL at once, without its busy handler, while another
+    connection holds a write lock (the race of two first openers): opening must wait, not fail."""
+    import sqlite3
+    import threading
+
+    db = tmp_path / "fresh.sqlite"
+    locked, release = threading.Event(), threading.Event()
+
+    def writer():
+        conn = sqlite3.connect(db, isolation_level=None)
+        conn.execute("CREATE TABLE other (x INTEGER)")
+        conn.execute("BEGIN IMMEDIATE")
+        conn.execute("INSERT INTO other VALUES (1)")
+        locked.set()
+        release.wait(10)
+        conn.execute("COMMIT")
+        conn.close()
+
+    thread = threading.Thread(target=writer)
+    thread.start()
+    assert locked.wait(10)
+    threading.Timer(0.5, release.set).start()
+    t0 = time.monotonic()
+    store = ResultStore(str(db))
+    waited = time.monotonic() - t0
+    thread.join()
+    with store.engine.connect() as conn:
+        assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+    assert store.runs() == []
+    store.close()
+    assert waited >= 0.4
+
+
 def test_four_runs_at_once_on_a_fresh_sqlite_file_lose_nothing(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     for trial in range(5):

@@ -226,6 +226,29 @@ def _engine(url: str, shown: str):
         ) from None
 
 
+def _enable_wal(cursor, timeout_s: float = 60.0) -> None:
+    """Switch an SQLite database to WAL mode (persistent: a no-op once done).
+
+    Changing the journal mode needs an exclusive lock, and SQLite answers "database is locked"
+    at once, without calling the busy handler, when another connection opens the fresh file at
+    the same moment; so this retries, with a short back-off, for up to ``timeout_s``.
+    """
+    import sqlite3
+
+    deadline = time.monotonic() + timeout_s
+    delay = 0.01
+    while True:
+        try:
+            if cursor.execute("PRAGMA journal_mode").fetchone()[0].lower() != "wal":
+                cursor.execute("PRAGMA journal_mode=WAL")
+            return
+        except sqlite3.OperationalError as exc:
+            if "locked" not in str(exc) or time.monotonic() > deadline:
+                raise
+            time.sleep(delay)
+            delay = min(delay * 2, 0.5)
+
+
 class ResultStore:
     """Single, transactional writer (and reader) of the results database.
 
@@ -251,7 +274,7 @@ class ResultStore:
                 cur = dbapi_conn.cursor()
                 cur.execute("PRAGMA busy_timeout=60000")
                 cur.execute("PRAGMA foreign_keys=ON")
-                cur.execute("PRAGMA journal_mode=WAL")
+                _enable_wal(cur)
                 cur.close()
 
             @event.listens_for(self.engine, "begin")
