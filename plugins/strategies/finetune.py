@@ -17,3 +17,5 @@ class FinetuneParams(StrategyParams):
 class Finetune(CLStrategy):
     name = "finetune"
     Params = FinetuneParams
+    #: trains every stage with the unsupervised loss alone
+    first_changed_stage = None

@@ -83,6 +83,8 @@ class Replay(CLStrategy):
 
     name = "replay"
     Params = ReplayParams
+    #: stage 1 trains as Finetuned (no earlier model or data); its after_stage still runs
+    first_changed_stage = 2
 
     def __init__(self, params=None):
         super().__init__(params)

@@ -356,6 +356,24 @@ class CLStrategy(abc.ABC):
     #: runs on a separate "dataset-identity track", never together with the others.
     uses_dataset_identity: ClassVar[bool] = False
 
+    #: The first stage whose *training* this strategy's hooks can change (``None``: none, the
+    #: strategy trains exactly like Finetuned). Stage k's training is what the model, pose net,
+    #: optimizer, RNG, batch stream and loss log are after its last step, before
+    #: ``after_stage``. Stages before it are trained as Finetuned trains them, so the shared-stage
+    #: cache reuses them across strategies (:mod:`uncle_bench.engine.cache`); ``after_stage``
+    #: still runs on a reused stage. Declare 2 only if ``before_stage``, ``transform_batches``,
+    #: ``loss_terms`` and ``after_step`` of stage 1 leave the model, the optimizer, the global
+    #: RNG and the logged loss terms as Finetuned's (return ``{}`` from ``loss_terms``, not a
+    #: zero term) and keep no state from those steps that ``after_stage`` or later stages read.
+    #: The default, 1, is always safe: every stage is this strategy's own.
+    first_changed_stage: ClassVar[int | None] = 1
+
+    def changes_training(self, stage: int) -> bool:
+        """Whether this strategy (with its ``params``) can make stage ``stage``'s training differ
+        from Finetuned's; default: from :attr:`first_changed_stage` on."""
+        first = self.first_changed_stage
+        return first is not None and stage >= first
+
     def __init__(self, params: StrategyParams | Mapping[str, Any] | None = None):
         if params is None or isinstance(params, Mapping):
             from uncle_bench.core.options import parse_options

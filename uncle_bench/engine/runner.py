@@ -46,6 +46,7 @@ from uncle_bench.core.interfaces import (
 from uncle_bench.core.loader import get_registry
 from uncle_bench.core.registry import Registries
 from uncle_bench.core.seeding import derive_seed, rng_state, seed_everything, set_rng_state
+from uncle_bench.engine import cache as stage_cache
 from uncle_bench.engine import interrupts
 from uncle_bench.engine.build import (
     build_adapters,
@@ -137,6 +138,10 @@ class RunState:
     stream: BatchStream | None = None
     lease: Lease | None = None
     started: float = field(default_factory=time.perf_counter)
+    #: the shared-stage cache (:mod:`uncle_bench.engine.cache`): a ``StageCache``, ``False`` for
+    #: none, ``None`` for ``$UNCLE_BENCH_STAGE_CACHE``; and the run's training keys, once computed
+    cache: object = None
+    training_keys: list[str] = field(default_factory=list)
 
     @property
     def names(self) -> list[str]:
@@ -412,14 +417,19 @@ def run_stage(run: RunState, k: int) -> None:
     t0 = time.perf_counter()
     adapter, config = run.adapters[k - 1], run.config
     key = stage_key(run.stage_key, config, adapter, k)
+    cached = stage_cache.lookup(run, k)  # this stage's training, if another run did it already
     torch.manual_seed(derive_seed(config.seed, "stage", k))
     ctx = make_context(run, k)
     run.stream = BatchStream(adapter, config.train.batch_size, config.seed, k,
                              resolve_crop(adapter, config.train.crop), config.data.num_workers)
     run.hooks.before_stage(run, k)
     run.strategy.before_stage(ctx)
-    log = train_stage(run.model, run.strategy, ctx, run.stream, run.optimizer, config.train,
-                      run.progress, should_stop=interrupts.check)
+    if cached is not None:
+        log = stage_cache.restore(run, ctx, cached)
+    else:
+        log = train_stage(run.model, run.strategy, ctx, run.stream, run.optimizer, config.train,
+                          run.progress, should_stop=interrupts.check)
+        stage_cache.store(run, k, log)
     run.strategy.after_stage(ctx)
     run.stage, run.stage_key = k, key
     run.hooks.after_stage(run, k, log)

@@ -1,0 +1,203 @@
+"""The shared-stage cache: a stage trained once is reused by every run that would train it the
+same way.
+
+What is cached is a stage's **training**: the model (depth and pose networks), the optimizer,
+the global RNG state, the batch stream's position and the loss log as they are after the stage's
+last step, *before* the strategy's ``after_stage``. A run that finds its stage in the cache loads
+that state instead of running the steps; ``before_stage`` and ``after_stage`` of its own strategy
+still run, so EWC still computes its Fisher, Replay and CMP still fill their buffers, on the
+reused weights. The stage checkpoint, the evaluation and the rows are then the run's own, and equal
+those of a run that trained the stage itself.
+
+Entries are keyed by :func:`uncle_bench.engine.identity.training_key`: the chain of the model,
+the seed, the code, torch build, thread count and device, and per stage the dataset's
+fingerprint, the training and loss settings and the strategy only where
+``CLStrategy.changes_training(stage)`` says it changes that stage. None of the six built-ins
+changes stage 1, so stage 1 of a model on a dataset is trained once for all of them, and a
+sequence that starts with the same datasets (``nyu_v2-void`` in ``nyu_v2-void-scannet``) reuses
+the shared stages as long as the strategy's keys agree.
+
+A file ``ROOT/ab/abcdef....pt`` per key, written atomically (temporary file, fsync, rename):
+concurrent writers of one key write the same content, and the last rename wins. A plain run uses
+the cache only when ``UNCLE_BENCH_STAGE_CACHE`` is set (a folder, or ``1`` for ``WORKDIR/cache``);
+``uncle-bench sweep`` always does (``WORKDIR/cache``) unless ``--no-cache``.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import torch
+
+from uncle_bench.core.atomic import atomic_torch_save, ensure_free_space
+from uncle_bench.core.interfaces import StageContext
+from uncle_bench.core.seeding import rng_state, set_rng_state
+from uncle_bench.engine.config import stable_hash
+from uncle_bench.engine.identity import environment_identity, training_key, untrained_training_key
+from uncle_bench.engine.optim import total_steps
+from uncle_bench.engine.training import StageLog
+
+if TYPE_CHECKING:  # pragma: no cover
+    from uncle_bench.engine.runner import RunState
+
+__all__ = ["StageCache", "CachedTraining", "CACHE_FORMAT", "CACHE_ENV", "cache_from_env",
+           "run_training_keys", "lookup", "restore", "store"]
+
+CACHE_FORMAT = "uncle-bench-stage-cache"
+CACHE_FORMAT_VERSION = 1
+#: environment variable that turns the cache on for plain runs
+CACHE_ENV = "UNCLE_BENCH_STAGE_CACHE"
+
+
+@dataclass
+class CachedTraining:
+    """A stage's state after its last step (see the module docstring)."""
+
+    key: str
+    stage: int
+    dataset: str
+    model: dict[str, torch.Tensor]
+    optimizer: dict[str, Any]
+    rng: dict[str, Any]
+    stream: dict[str, int]
+    steps: int
+    loss_history: list = field(default_factory=list)
+    #: the run that trained it (provenance only)
+    trained_by: str = ""
+
+
+class StageCache:
+    """A folder of cached stage trainings; counts what it served (``hits``) and stored."""
+
+    def __init__(self, root: str | os.PathLike):
+        self.root = Path(root)
+        self.hits = 0
+        self.misses = 0
+        self.stored = 0
+
+    def path(self, key: str) -> Path:
+        return self.root / key[:2] / f"{key}.pt"
+
+    def __contains__(self, key: str) -> bool:
+        return self.path(key).is_file()
+
+    def get(self, key: str, map_location: Any = "cpu") -> CachedTraining | None:
+        """The entry of ``key``, or ``None``. An unreadable entry (a foreign or damaged file) is
+        a miss, with a warning naming it."""
+        path = self.path(key)
+        if not path.is_file():
+            self.misses += 1
+            return None
+        try:
+            data = torch.load(path, map_location=map_location, weights_only=True)
+            if data.get("format") != CACHE_FORMAT or data.get("key") != key:
+                raise ValueError("not a stage-cache entry for this key")
+            if data.get("format_version") != CACHE_FORMAT_VERSION:
+                raise ValueError(f"format version {data.get('format_version')}, expected "
+                                 f"{CACHE_FORMAT_VERSION}")
+            entry = CachedTraining(**{k: data[k] for k in CachedTraining.__dataclass_fields__})
+        except Exception as exc:  # noqa: BLE001 - any unreadable entry is recomputed
+            warnings.warn(f"stage cache entry {path} is unreadable ({exc}); the stage is trained "
+                          "again", RuntimeWarning, stacklevel=2)
+            self.misses += 1
+            return None
+        self.hits += 1
+        return entry
+
+    def put(self, entry: CachedTraining) -> Path:
+        """Write ``entry`` atomically (checking the free space first)."""
+        path = self.path(entry.key)
+        data = {"format": CACHE_FORMAT, "format_version": CACHE_FORMAT_VERSION,
+                **{k: getattr(entry, k) for k in CachedTraining.__dataclass_fields__}}
+        size = sum(t.numel() * t.element_size() for t in entry.model.values()
+                   if isinstance(t, torch.Tensor))
+        ensure_free_space(path, 3 * size)  # weights plus Adam's two moments
+        atomic_torch_save(data, path)
+        self.stored += 1
+        return path
+
+
+def cache_from_env(workdir: str | os.PathLike) -> StageCache | None:
+    """The cache a plain run uses: ``$UNCLE_BENCH_STAGE_CACHE`` (a folder; ``1``/``on`` for
+    ``WORKDIR/cache``), or ``None`` when it is unset, empty, ``0`` or ``off``."""
+    value = os.environ.get(CACHE_ENV, "").strip()
+    if value.lower() in ("", "0", "off", "no", "false"):
+        return None
+    if value.lower() in ("1", "on", "yes", "true"):
+        return StageCache(Path(workdir) / "cache")
+    return StageCache(value)
+
+
+def _device_name(device: torch.device) -> str:
+    if device.type == "cuda":
+        return f"cuda:{torch.cuda.get_device_name(device)}"
+    return device.type
+
+
+def run_training_keys(run: "RunState") -> list[str]:
+    """The training key of every stage of ``run`` (index k-1 for stage k), computed once."""
+    if run.training_keys:
+        return run.training_keys
+    config = run.config
+    factory = run.registry.model(config.model.name)
+    code = ["uncle_bench", factory.__module__, *(type(a).__module__ for a in run.adapters)]
+    environment = environment_identity(config, device=_device_name(run.device), code=code,
+                                       num_threads=torch.get_num_threads())
+    keys, previous = [], untrained_training_key(config, environment)
+    for k, adapter in enumerate(run.adapters, start=1):
+        previous = training_key(previous, config, stable_hash(adapter.fingerprint()), k,
+                                run.strategy)
+        keys.append(previous)
+    run.training_keys = keys
+    return keys
+
+
+def _cache_of(run: "RunState") -> StageCache | None:
+    cache = run.cache
+    if cache is None:
+        cache = cache_from_env(run.workdir)
+        run.cache = cache if cache is not None else False
+    return cache or None
+
+
+def lookup(run: "RunState", k: int) -> CachedTraining | None:
+    """Stage ``k``'s cached training for ``run``, or ``None`` (no cache, or not cached yet)."""
+    cache = _cache_of(run)
+    if cache is None:
+        return None
+    keys = run_training_keys(run)
+    return cache.get(keys[k - 1], map_location=run.device)
+
+
+def restore(run: "RunState", ctx: StageContext, entry: CachedTraining) -> StageLog:
+    """Put ``entry``'s state into ``run`` as if its steps had just run (after ``before_stage``,
+    before ``after_stage``); returns the stage's log."""
+    run.model.load_state_dict(entry.model)
+    run.model.train()
+    run.optimizer.load_state_dict(entry.optimizer)
+    run.stream.load_state_dict(entry.stream)
+    set_rng_state(entry.rng)
+    ctx.step = entry.steps
+    run.echo(f"stage {entry.stage}: training reused from the stage cache ({entry.key[:12]}, "
+             f"trained by run {entry.trained_by or '?'})")
+    return StageLog(steps=entry.steps, loss_history=[(s, dict(v)) for s, v in entry.loss_history])
+
+
+def store(run: "RunState", k: int, log: StageLog) -> None:
+    """After stage ``k``'s steps (before ``after_stage``): cache its state, if ``run`` has a
+    cache. Called only for a stage trained from step 0 to its end in this process or resumed
+    from a mid-stage checkpoint of the same training."""
+    cache = _cache_of(run)
+    if cache is None:
+        return
+    key = run_training_keys(run)[k - 1]
+    cache.put(CachedTraining(
+        key=key, stage=k, dataset=run.adapters[k - 1].name, model=run.model.state_dict(),
+        optimizer=run.optimizer.state_dict(), rng=rng_state(),
+        stream=run.stream.state_dict() if run.stream is not None else {},
+        steps=total_steps(run.config.train, run.stream.steps_per_epoch), loss_history=list(log.loss_history), trained_by=run.run_id,
+    ))
