@@ -1,8 +1,9 @@
-"""Built-in datasets: the six synthetic twins (the real-data adapters register here too)."""
+"""Built-in datasets: the six synthetic twins and the six real datasets (read as their publishers
+ship them, or from the UnCLe file lists: ``publisher/``)."""
 
 from uncle_bench.api import hookimpl
 
-from .file_lists import REAL_DATASETS
+from .publisher import PUBLISHER_DATASETS
 from .synthetic import SYNTHETIC_TWINS
 
 
@@ -15,5 +16,5 @@ def _description(cls) -> str:
 def uncle_bench_register_datasets(register):
     for cls in SYNTHETIC_TWINS:
         register(cls.name, cls, description=_description(cls))
-    for cls in REAL_DATASETS:
-        register(cls.name, cls, description=f"{cls.name} in the common UnCLe file-list format")
+    for cls in PUBLISHER_DATASETS:
+        register(cls.name, cls, description=f"{_description(cls)} (or the UnCLe file lists)")

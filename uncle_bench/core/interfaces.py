@@ -102,6 +102,42 @@ class DatasetAdapter(abc.ABC):
         """What identifies this dataset's content (for provenance and stage hashes)."""
         return {"name": self.name, "root": self.root, "options": self.options}
 
+    def verify(self) -> list[str]:
+        """Re-check the dataset's files (``uncle-bench verify``): one line per problem, empty when
+        all is well. Default: ``prepare()``, then read the first and last sample of each split."""
+        problems = []
+        try:
+            self.prepare()
+            for n, get in ((self.num_train(), self.train_sample), (self.num_eval(), self.eval_sample)):
+                for i in sorted({0, n - 1}) if n else ():
+                    get(i)
+        except Exception as exc:  # noqa: BLE001 - reported, not raised
+            problems.append(f"{type(exc).__name__}: {exc}")
+        return problems
+
+    def inspect_sample(self, split: str, index: int) -> dict[str, Any]:
+        """One sample as numpy arrays, before augmentation (``uncle-bench inspect``): ``image``
+        (H, W, 3) uint8, ``image_prev``/``image_next`` (training), ``sparse_depth`` and
+        ``ground_truth`` (H, W) float32 metres (0 = none), ``validity`` (H, W) uint8,
+        ``intrinsics`` (3, 3) float32 and ``key``. ``split`` is ``train`` or ``test``."""
+        import numpy as np
+
+        def rgb(t: torch.Tensor) -> Any:
+            return (t.permute(1, 2, 0).clamp(0, 1) * 255).round().to(torch.uint8).numpy()
+
+        if split not in ("train", "test"):
+            raise ValueError(f"split must be train or test, got {split!r}")
+        self.prepare()
+        s = self.train_sample(index) if split == "train" else self.eval_sample(index)
+        out = {"image": rgb(s.image), "sparse_depth": s.sparse_depth[0].numpy().astype(np.float32),
+               "validity": (s.sparse_depth[0] > 0).numpy().astype(np.uint8),
+               "intrinsics": s.intrinsics.numpy().astype(np.float32), "key": np.array(s.key)}
+        if split == "train":
+            out["image_prev"], out["image_next"] = rgb(s.prev), rgb(s.next)
+        else:
+            out["ground_truth"] = s.ground_truth[0].numpy().astype(np.float32)
+        return out
+
     def iter_eval(self) -> Iterator[EvalSample]:
         for i in range(self.num_eval()):
             yield self.eval_sample(i)
@@ -355,7 +391,6 @@ class CLStrategy(abc.ABC):
     #: adapter per dataset, chosen by the evaluated dataset's name): the leaderboard ranks such
     #: runs on a separate "dataset-identity track", never together with the others.
     uses_dataset_identity: ClassVar[bool] = False
-
     #: The first stage whose *training* this strategy's hooks can change (``None``: none, the
     #: strategy trains exactly like Finetuned). Stage k's training is what the model, pose net,
     #: optimizer, RNG, batch stream and loss log are after its last step, before
