@@ -15,6 +15,7 @@ from uncle_bench.cli.registry_cmds import ls, plugins
 from uncle_bench.cli.report_cmd import report
 from uncle_bench.cli.run_cmd import run
 from uncle_bench.cli.submit_cmd import submit_cmd, verify_cmd
+from uncle_bench.cli.sweep_cmd import sweep_cmd
 from uncle_bench.core.checkpoint import CheckpointError
 from uncle_bench.core.loader import get_registry
 from uncle_bench.core.options import OptionsError
@@ -37,6 +38,7 @@ def _options(
 #: the core commands, in the order ``--help`` lists them
 _COMMANDS = {"ls": ls, "plugins": plugins, "run": run, "report": report, "info": info,
              "predict": predict, "submit": submit_cmd, "verify-bundle": verify_cmd}
+_COMMANDS["sweep"] = sweep_cmd
 for _name, _command in _COMMANDS.items():
     app.command(_name)(_command)
 #: the core command groups (``uncle-bench leaderboard build``)

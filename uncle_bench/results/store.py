@@ -397,6 +397,40 @@ class ResultStore:
             run.finished_at = _now()
             run.lease_owner, run.lease_heartbeat = None, None
 
+    def claim_run(self, run_id: str, owner: str, stale_after_s: float,
+                  **fields: Any) -> tuple[str, list[dict[str, Any]]]:
+        """Create run ``run_id`` already leased to ``owner``, or take over an existing one that
+        is not complete and whose lease is free or stale (a sweep's cells; see
+        :mod:`uncle_bench.engine.sweep`). Returns ``(state, finished stages)`` with state
+        ``"new"``, ``"resumed"`` (taken over: continue after its stages), ``"complete"`` or
+        ``"held"`` (a live process executes it). Atomic: of several processes claiming one run
+        at once, exactly one gets it."""
+        from sqlalchemy.exc import IntegrityError
+
+        try:
+            with Session(self.engine) as session, session.begin():
+                session.add(Run(id=run_id, status="running", lease_owner=owner,
+                                lease_heartbeat=_now(), **fields))
+            return "new", []
+        except IntegrityError:
+            pass
+        run = self.run(run_id)
+        if run is not None and run["status"] == "complete":
+            return "complete", self.stages(run_id)
+        try:
+            self.acquire_lease(run_id, owner, stale_after_s)
+        except LeaseError:
+            return "held", []
+        return "resumed", self.stages(run_id)
+
+    def set_run_fields(self, run_id: str, **fields: Any) -> None:
+        """Update provenance columns of a run (what a sweep learns from its first task)."""
+        unknown = set(fields) - set(Run.__table__.columns.keys())
+        if unknown:
+            raise ValueError(f"runs has no columns {sorted(unknown)}")
+        with self.engine.begin() as conn:
+            conn.execute(update(Run).where(Run.id == run_id).values(**fields))
+
     # -- leases -------------------------------------------------------------------------------
 
     def acquire_lease(self, run_id: str, owner: str, stale_after_s: float) -> None:
