@@ -15,8 +15,10 @@ folders as the raw archives unpack (``<scene>/r-<ts>-<n>.ppm`` RGB, ``<scene>/d-
   triplets t-10, t, t+10 in that synchronised order.
 * Both are centre-cropped from 480x640 to 416x576 (the white border), K = (518.8579, 519.4696,
   325.5824 - 32, 253.7362 - 32). Sparse depth, as the UnCLe setup script: Harris response
-  (block 5, aperture 3, k 0.04) times (depth > 0), the 30,000 *lowest* responses (the official
-  ascending ``argsort``, kept), 1,500 k-means centres of their coordinates (2 iterations) as
+  (block 5, aperture 3, k 0.04) of the pixels with depth, the 30,000 *lowest* responses (the
+  official ascending ``argsort``, kept; the official code multiplies by ``depth > 0`` instead, so
+  on depth with holes its sort picks the holes' zeros first: here only valid pixels compete,
+  which is the same on the dense labeled depth), 1,500 k-means centres of their coordinates (2 iterations) as
   pixels, kept where the depth is valid; frames with fewer than 1,100 points are dropped. The
   k-means is this module's own (seeded Lloyd iterations), not scikit-learn's MiniBatchKMeans, so
   the points are of the same kind but not the same pixels. ``prepare`` computes them once and
@@ -121,8 +123,13 @@ def corner_points(rgb: np.ndarray, depth: np.ndarray, *, points: int, candidates
                   iterations: int, seed: int) -> np.ndarray:
     """UnCLe's ``corner`` sparse depth (see the module docstring)."""
     gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
-    response = cv2.cornerHarris(gray, blockSize=5, ksize=3, k=0.04) * (depth > 0)
-    flat = np.argsort(response.ravel(), kind="stable")[:candidates]
+    valid = np.flatnonzero(depth.ravel() > 0)
+    if not len(valid):
+        return np.zeros_like(depth, dtype=np.float32)
+    response = cv2.cornerHarris(gray, blockSize=5, ksize=3, k=0.04).ravel()[valid]
+    # candidates among the valid pixels only: the official product with (depth > 0) gives the
+    # holes a response of 0, which the ascending sort would pick before any positive corner
+    flat = valid[np.argsort(response, kind="stable")[:candidates]]
     coords = np.stack(np.unravel_index(flat, depth.shape), axis=1).astype(np.float64)
     k = min(points, len(coords))
     rng = np.random.default_rng(seed)
