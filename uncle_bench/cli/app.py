@@ -11,6 +11,7 @@ from uncle_bench.cli.common import fail
 from uncle_bench.cli.info_cmd import info
 from uncle_bench.cli.leaderboard_cmd import leaderboard_app
 from uncle_bench.cli.predict_cmd import predict
+from uncle_bench.cli.prepare_cmd import inspect, prepare, verify
 from uncle_bench.cli.registry_cmds import ls, plugins
 from uncle_bench.cli.report_cmd import report
 from uncle_bench.cli.run_cmd import run
@@ -37,7 +38,8 @@ def _options(
 
 #: the core commands, in the order ``--help`` lists them
 _COMMANDS = {"ls": ls, "plugins": plugins, "run": run, "report": report, "info": info,
-             "predict": predict, "submit": submit_cmd, "verify-bundle": verify_cmd}
+             "predict": predict, "submit": submit_cmd, "verify-bundle": verify_cmd,
+             "prepare": prepare, "verify": verify, "inspect": inspect}
 _COMMANDS["sweep"] = sweep_cmd
 for _name, _command in _COMMANDS.items():
     app.command(_name)(_command)

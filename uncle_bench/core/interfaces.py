@@ -102,6 +102,14 @@ class DatasetAdapter(abc.ABC):
         """What identifies this dataset's content (for provenance and stage hashes)."""
         return {"name": self.name, "root": self.root, "options": self.options}
 
+    def prepare_dataset(self, *, force: bool = False, echo: Callable[[str], None] | None = None
+                        ) -> dict[str, Any]:
+        """Scan the dataset once and write what later runs need (``uncle-bench prepare``); returns
+        a summary (at least ``num_train`` and ``num_eval``). ``force`` scans again even when a
+        prepared copy exists. Default: ``prepare()``."""
+        self.prepare()
+        return {"num_train": self.num_train(), "num_eval": self.num_eval()}
+
     def verify(self) -> list[str]:
         """Re-check the dataset's files (``uncle-bench verify``): one line per problem, empty when
         all is well. Default: ``prepare()``, then read the first and last sample of each split."""

@@ -330,6 +330,18 @@ class PublisherAdapter(DatasetAdapter):
         self._manifest = body
         return body
 
+    def prepare_dataset(self, *, force: bool = False, echo=None) -> dict[str, Any]:
+        if self.resolved_format() == "uncle":
+            summary = super().prepare_dataset(force=force, echo=echo)
+            return {**summary, "format": "uncle", "note": "UnCLe file lists need no prepare"}
+        m = self.build_manifest(force=force, echo=echo)
+        self._select()
+        return {"format": "publisher", "layout": m["layout"],
+                "manifest": str(self.prepared_path() / "manifest.json"), "checksum": m["checksum"],
+                "num_train": len(m["splits"]["train"]), "num_eval": len(m["splits"]["test"]),
+                "skipped": len(m["skipped"]), "files": len(m["files"]),
+                "bytes": sum(m["files"].values())}
+
     def expected_layout(self) -> str:
         return self.source
 

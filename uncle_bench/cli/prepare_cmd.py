@@ -1,0 +1,195 @@
+"""``uncle-bench prepare | verify | inspect DATASET``: scan a real dataset once into a manifest,
+re-check it, and write one sample as the training or evaluation code receives it.
+
+A thin face over the ``DatasetAdapter`` methods ``prepare_dataset``, ``verify`` and
+``inspect_sample`` (the adapter comes from the registry, so any dataset plugin can implement
+them). The root comes from ``--root``, else ``data.datasets.NAME.root`` of ``--config``, else the
+adapter's environment variable (the built-ins read ``UNCLE_BENCH_<NAME>_ROOT``).
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import typer
+
+from uncle_bench.cli.common import echo_json, fail
+from uncle_bench.core.atomic import atomic_write_bytes
+from uncle_bench.core.interfaces import DatasetAdapter
+from uncle_bench.core.loader import get_registry
+from uncle_bench.core.registry import PluginError
+
+__all__ = ["prepare", "verify", "inspect", "build_adapter", "write_sample", "sample_picture"]
+
+#: what a dataset reader raises for bad input (DatasetError is a ValueError)
+_DATA_ERRORS = (ValueError, OSError, IndexError, KeyError)
+
+
+def build_adapter(name: str, *, root: str | None = None, options: list[str] | None = None,
+                  config: str | None = None, prepared: str | None = None,
+                  extra: dict[str, Any] | None = None) -> DatasetAdapter:
+    """The registered adapter ``name`` with its options validated: ``--config``'s
+    ``data.datasets.NAME`` (merged with ``common_options``), then ``--option KEY=VALUE`` items,
+    then ``prepared`` and ``extra``."""
+    from uncle_bench.core.options import parse_options
+    from uncle_bench.engine.config import load_config_file, parse_override
+
+    cls = get_registry().dataset(name)
+    opts: dict[str, Any] = {}
+    if config:
+        data = load_config_file(config).get("data", {}) or {}
+        own = (data.get("datasets", {}) or {}).get(name, {}) or {}
+        opts.update(data.get("common_options", {}) or {})
+        opts.update(own.get("options", {}) or {})
+        root = root or own.get("root")
+    for item in options or []:
+        opts.update(parse_override(item))
+    if prepared:
+        opts["prepared"] = prepared
+    opts.update({k: v for k, v in (extra or {}).items() if v is not None})
+    parse_options(cls.Options, opts, kind="dataset", name=name, field=f"data.datasets.{name}.options")
+    return cls(root, opts)
+
+
+def _adapter(name, root, option, config, prepared, extra=None) -> DatasetAdapter:
+    try:
+        return build_adapter(name, root=root, options=option, config=config, prepared=prepared,
+                             extra=extra)
+    except PluginError:
+        raise
+    except _DATA_ERRORS as exc:
+        fail(str(exc))
+
+
+_ROOT = typer.Option(None, "--root", help="the dataset as its publisher ships it (default: "
+                     "the config's data.datasets.NAME.root, else $UNCLE_BENCH_<NAME>_ROOT)")
+_OPTION = typer.Option(None, "--option", help="a dataset option KEY=VALUE (repeatable), e.g. "
+                       "format=uncle, on_bad_sample=skip, num_eval=10")
+_CONFIG = typer.Option(None, "--config", help="a run configuration whose data section to use")
+
+
+def prepare(
+    dataset: str = typer.Argument(..., help="registered dataset name (kitti, waymo, ...)"),
+    root: str = _ROOT,
+    out: str = typer.Option(None, "--out", help="folder of the manifest and derived files "
+                            "(default ROOT/.uncle-bench/NAME)"),
+    kitti_root: str = typer.Option(None, "--kitti-root", help="vkitti: the KITTI root whose "
+                                   "lidar masks sample its sparse depth"),
+    force: bool = typer.Option(False, "--force", help="scan again even if a manifest exists"),
+    option: list[str] = _OPTION,
+    config: str = _CONFIG,
+    as_json: bool = typer.Option(False, "--json"),
+) -> None:
+    """Scan a downloaded dataset once and write its manifest: the sorted train and test lists,
+    every file's size, the derived sparse depth where the dataset has none, and the checksum a
+    run records as its data fingerprint. Resumable: derived files already written are reused."""
+    adapter = _adapter(dataset, root, option, config, out,
+                       {"kitti_root": kitti_root} if kitti_root else None)
+    try:
+        summary = adapter.prepare_dataset(force=force, echo=lambda m: typer.echo(m, err=True))
+    except _DATA_ERRORS as exc:
+        fail(str(exc))
+    if as_json:
+        echo_json(summary)
+        return
+    for key, value in summary.items():
+        typer.echo(f"{key}: {value}")
+
+
+def verify(
+    dataset: str = typer.Argument(..., help="registered dataset name"),
+    root: str = _ROOT,
+    prepared: str = typer.Option(None, "--prepared", help="the folder prepare wrote (--out)"),
+    option: list[str] = _OPTION,
+    config: str = _CONFIG,
+) -> None:
+    """Re-check a prepared dataset: the manifest's checksum, every file's presence and size, and
+    that the first and last sample of each split read. Exits 2 and lists the problems if any."""
+    adapter = _adapter(dataset, root, option, config, prepared)
+    problems = adapter.verify()
+    if problems:
+        for line in problems:
+            typer.echo(f"problem: {line}", err=True)
+        fail(f"dataset {dataset}: {len(problems)} problem(s)")
+    typer.echo(f"dataset {dataset}: ok ({adapter.num_train()} train, {adapter.num_eval()} test "
+               f"samples; fingerprint {adapter.fingerprint()})")
+
+
+def write_sample(sample: dict[str, Any], path: Path) -> None:
+    """``sample`` as an ``.npz``, atomically."""
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **sample)
+    atomic_write_bytes(buf.getvalue(), path)
+
+
+def _colourise(depth: np.ndarray, lo: float, hi: float, dilate: bool = False) -> np.ndarray:
+    import cv2
+
+    valid = depth > 0
+    scaled = np.zeros(depth.shape, np.uint8)
+    if valid.any():
+        scaled[valid] = np.clip(255 * (depth[valid] - lo) / max(hi - lo, 1e-6), 0, 255).astype(np.uint8)
+    colour = cv2.cvtColor(cv2.applyColorMap(255 - scaled, cv2.COLORMAP_JET), cv2.COLOR_BGR2RGB)
+    colour[~valid] = 0
+    if dilate:  # make single sparse points visible
+        grown = cv2.dilate(colour, np.ones((3, 3), np.uint8))
+        colour = np.where(valid[..., None], colour, grown)
+    return colour
+
+
+def sample_picture(sample: dict[str, Any]) -> np.ndarray:
+    """One RGB picture of a sample: its frames in the first row; sparse depth (points grown to
+    3x3) and ground truth, colourised on one range (near = red, far = blue, none = black), in
+    the second."""
+    depths = [sample[k] for k in ("sparse_depth", "ground_truth") if k in sample]
+    values = np.concatenate([d[d > 0] for d in depths]) if depths else np.zeros(0)
+    lo, hi = (float(np.percentile(values, 1)), float(np.percentile(values, 99))) if values.size else (0, 1)
+    top = [sample[k] for k in ("image_prev", "image", "image_next") if k in sample]
+    bottom = [_colourise(sample["sparse_depth"], lo, hi, dilate=True)]
+    if "ground_truth" in sample:
+        bottom.append(_colourise(sample["ground_truth"], lo, hi))
+    width = max(len(top), len(bottom))
+    blank = np.zeros_like(sample["image"])
+    rows = [np.concatenate(r + [blank] * (width - len(r)), axis=1) for r in (top, bottom)]
+    return np.concatenate(rows, axis=0)
+
+
+def inspect(
+    dataset: str = typer.Argument(..., help="registered dataset name"),
+    out: str = typer.Option(..., "--out", help="the .npz to write"),
+    split: str = typer.Option("train", "--split", help="train | test"),
+    index: int = typer.Option(0, "--index", help="sample index, in the sorted order of the lists"),
+    root: str = _ROOT,
+    prepared: str = typer.Option(None, "--prepared", help="the folder prepare wrote (--out)"),
+    png: bool = typer.Option(False, "--png", help="also write OUT.png: frames, sparse depth and "
+                             "ground truth, colourised"),
+    option: list[str] = _OPTION,
+    config: str = _CONFIG,
+) -> None:
+    """Write one sample exactly as the training or evaluation code receives it, before
+    augmentation: image (H, W, 3) uint8, image_prev / image_next (training), sparse_depth and
+    ground_truth (H, W) float32 metres (0 = none), validity (H, W) uint8, intrinsics (3, 3)
+    float32 for the image as delivered, and key."""
+    if split not in ("train", "test"):
+        fail(f"--split must be train or test, got {split!r}")
+    adapter = _adapter(dataset, root, option, config, prepared)
+    try:
+        sample = adapter.inspect_sample(split, index)
+    except _DATA_ERRORS as exc:
+        fail(str(exc))
+    path = Path(out)
+    write_sample(sample, path)
+    typer.echo(f"wrote {path} ({sample.get('key', '')}: "
+               + ", ".join(f"{k} {tuple(np.shape(v))}" for k, v in sample.items() if k != "key") + ")")
+    if png:
+        import cv2
+
+        picture = sample_picture(sample)
+        ok, buf = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
+        if not ok:
+            fail(f"could not encode {path.with_suffix('.png')}")
+        atomic_write_bytes(buf.tobytes(), path.with_suffix(".png"))
+        typer.echo(f"wrote {path.with_suffix('.png')}")
