@@ -141,3 +141,44 @@ def test_run_fingerprint_is_the_manifest_checksum(tmp_path):
     first.write_bytes(first.read_bytes() + b"\0")
     changed = KITTI(str(copy), {"format": "publisher", "prepared": str(copy / "p2")})
     assert changed.fingerprint()["manifest"] != fp["manifest"]  # a file's size is in the checksum
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore:.*predicted pixels are at the output bounds")  # 6 steps on noise
+def test_run_kitti_waymo_vkitti_on_publisher_trees(tmp_path):
+    """The paper's outdoor sequence on the three publisher layouts (KITTI gives no poses, so the
+    pose network is used); the run's provenance names each manifest's checksum."""
+    from publisher_fixtures import (
+        waymo_frame_bytes,
+        waymo_scene,
+        write_kitti_masks,
+        write_tfrecord,
+        write_vkitti,
+    )
+
+    from uncle_bench.engine.runner import run_sequence
+    from uncle_bench.results.store import ResultStore
+
+    write_kitti(tmp_path / "kitti")
+    write_kitti_masks(tmp_path / "masks")  # (a real KITTI root has raw frames for them too)
+    write_vkitti(tmp_path / "vkitti")
+    scene = waymo_scene()
+    records = [waymo_frame_bytes(scene, fr) for fr in scene["frames"]]
+    for split in ("training", "validation"):
+        write_tfrecord(tmp_path / "waymo" / split / "segment-1.tfrecord", records)
+    datasets = {name: {"root": str(tmp_path / name), "options": {"format": "publisher"}}
+                for name in ("kitti", "waymo", "vkitti")}
+    datasets["vkitti"]["options"].update(kitti_root=str(tmp_path / "masks"), masks_per_frame=2)
+    datasets["waymo"]["options"]["test_subsample"] = 1
+    config = build_config(preset="smoke", overrides={
+        "model": "scaffold-unet", "sequence": "kitti-waymo-vkitti", "data": {"datasets": datasets}},
+        set_items=["train.pose=network", "train.crop=none", "train.batch_size=1"])
+    result = run_sequence(config, db_url=f"sqlite:///{tmp_path / 'r.sqlite'}", workdir=tmp_path / "w")
+    assert result.matrices["mae"].shape == (4, 3) and np.isfinite(result.matrices["mae"]).all()
+    run = ResultStore(f"sqlite:///{tmp_path / 'r.sqlite'}").runs()[0]
+    for name in ("kitti", "waymo", "vkitti"):
+        manifest = json.loads((tmp_path / name / ".uncle-bench" / name / "manifest.json").read_text())
+        adapter = get_registry().dataset(name)(str(tmp_path / name), {**datasets[name]["options"],
+                                                                      **config.data.common_options})
+        assert adapter.fingerprint()["manifest"] == manifest["checksum"]
+        assert run["data_fingerprints"][name] == stable_hash(adapter.fingerprint())
