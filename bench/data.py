@@ -5,7 +5,8 @@ at the real frame sizes (KITTI raw 1242x375 triplets with 1216x352 validation fr
 KITTI 2 1242x375, Waymo FRONT 1920x1280 with a 64-beam TOP lidar, NYUv2 640x480, ScanNet colour
 1296x968 in a ``.sens``, VOID 640x480), prepares it (timed once), then reads every training and
 evaluation sample through a ``torch.utils.data.DataLoader`` with ``--workers`` worker processes
-(training samples collated into batches as the run's stream does) and prints samples per second.
+(training samples cropped to the dataset's training crop in the worker and collated into batches,
+as the run's batch stream does) and prints samples per second.
 It then times one training step of each paper model (``bench/models.py``'s ``bench_model``, the
 outdoor row 320x768, ``--batch``) and prints what the slowest consumes, and the ratio.
 
@@ -23,6 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
@@ -33,9 +35,14 @@ import publisher_fixtures as fx  # noqa: E402
 
 from uncle_bench.api import collate  # noqa: E402
 from uncle_bench.core.loader import get_registry  # noqa: E402
+from uncle_bench.engine.stream import crop_sample  # noqa: E402
 
 
 class _Split(Dataset):
+    """Training samples cropped in the worker to the dataset's training crop at a seeded random
+    place, as the run's batch stream does (``uncle_bench.engine.stream``); evaluation samples
+    whole."""
+
     def __init__(self, adapter, train: bool):
         self.adapter, self.train = adapter, train
 
@@ -43,7 +50,15 @@ class _Split(Dataset):
         return self.adapter.num_train() if self.train else self.adapter.num_eval()
 
     def __getitem__(self, i):
-        return self.adapter.train_sample(i) if self.train else self.adapter.eval_sample(i)
+        if not self.train:
+            return self.adapter.eval_sample(i)
+        sample = self.adapter.train_sample(i)
+        crop = self.adapter.train_crop
+        h, w = sample.image.shape[-2:]
+        if crop is None or crop[0] > h or crop[1] > w:
+            return sample
+        rng = np.random.default_rng(i)
+        return crop_sample(sample, crop, int(rng.integers(0, w - crop[1] + 1)), h - crop[0])
 
 
 def _first(batch):

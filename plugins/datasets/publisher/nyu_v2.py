@@ -191,6 +191,9 @@ class NYUv2(PublisherAdapter):
 
     def _labeled(self):
         handles = self.__dict__.setdefault("_handles", {})
+        if handles.get("pid") != os.getpid():  # a forked DataLoader worker opens its own handle
+            handles.clear()
+            handles["pid"] = os.getpid()
         if "mat" not in handles:
             h5py = require("h5py", "nyu", "reading the NYUv2 labeled .mat (HDF5)")
             path = self.resolve(self.parsed.labeled)
