@@ -59,6 +59,10 @@ def _print_result(result, db: str) -> None:
         typer.echo("")
     typer.echo(format_summary(result.summary))
     typer.echo(f"\nrun {result.run_id} written to {db} in {result.wall_time_s:.1f} s")
+    from uncle_bench.evaluation.stage_check import stage_warnings
+
+    for line in stage_warnings(result.matrices["mae"], result.datasets):
+        typer.echo(f"warning: {line}")
 
 
 def run(
