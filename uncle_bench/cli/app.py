@@ -8,6 +8,7 @@ import sys
 import typer
 
 from uncle_bench.cli.common import fail
+from uncle_bench.cli.demo_cmd import demo_cmd
 from uncle_bench.cli.info_cmd import info
 from uncle_bench.cli.leaderboard_cmd import leaderboard_app
 from uncle_bench.cli.predict_cmd import predict
@@ -37,7 +38,7 @@ def _options(
     """``uncle-bench``: a thin command line over the Python API."""
 
 #: the core commands, in the order ``--help`` lists them
-_COMMANDS = {"ls": ls, "plugins": plugins, "run": run, "report": report, "info": info,
+_COMMANDS = {"demo": demo_cmd, "ls": ls, "plugins": plugins, "run": run, "report": report, "info": info,
              "predict": predict, "submit": submit_cmd, "verify-bundle": verify_cmd,
              "prepare": prepare, "verify": verify, "inspect": inspect}
 _COMMANDS["sweep"] = sweep_cmd

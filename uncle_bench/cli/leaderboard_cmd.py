@@ -1,5 +1,6 @@
 """``uncle-bench leaderboard build``: the static leaderboard site, over
-:func:`uncle_bench.reporting.site.build_leaderboard`."""
+:func:`uncle_bench.reporting.site.build_leaderboard`; ``uncle-bench leaderboard verify``: check a
+submission bundle (the same command as ``verify-bundle``)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from typing import Optional
 import typer
 
 from uncle_bench.cli.common import DEFAULT_DB, fail
+from uncle_bench.cli.submit_cmd import verify_cmd
 
 __all__ = ["leaderboard_app", "build"]
 
@@ -63,3 +65,7 @@ def build(
         typer.echo(f"note: {note}", err=True)
     typer.echo(f"wrote {len(summary.pages)} pages ({summary.runs} runs) to {out}; "
                f"open {out / 'index.html'}")
+
+
+#: ``uncle-bench leaderboard verify BUNDLE [--rerun]``: the same command as ``verify-bundle``
+leaderboard_app.command("verify")(verify_cmd)
