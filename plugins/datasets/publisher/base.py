@@ -395,6 +395,10 @@ class PublisherAdapter(DatasetAdapter):
                              f"0..{len(chosen) - 1}")
         return self.manifest["splits"][split][chosen[index]]
 
+    #: ``load`` may skip a training sample's ground truth when this is False (training does not
+    #: use it; ``inspect_sample`` and ``verify`` set it)
+    want_ground_truth: bool = False
+
     def frames(self, split: Split, index: int) -> tuple[dict[str, Any], Frames]:
         """Read sample ``index``; under ``on_bad_sample: skip`` a failing one is replaced by the
         next sample that reads (counted in ``bad_samples``, with a warning naming it)."""
@@ -449,7 +453,11 @@ class PublisherAdapter(DatasetAdapter):
             return self._lists().inspect_sample(split, index)
         if split not in ("train", "test"):
             raise ValueError(f"split must be train or test, got {split!r}")
-        sample, f = self.frames(split, index)  # type: ignore[arg-type]
+        self.want_ground_truth = True
+        try:
+            sample, f = self.frames(split, index)  # type: ignore[arg-type]
+        finally:
+            self.want_ground_truth = False
         out = {"image": f.image, "sparse_depth": f.sparse_depth.astype(np.float32),
                "validity": (f.sparse_depth > 0).astype(np.uint8),
                "intrinsics": f.intrinsics.astype(np.float32)}
@@ -492,6 +500,7 @@ class PublisherAdapter(DatasetAdapter):
             problems.append(f"{path}: prepared with options {self._manifest['params']}, "
                             f"these are {self.manifest_params()}")
         if not problems:
+            self.want_ground_truth = True
             self._select()
             for split in ("train", "test"):
                 for i in sorted({0, len(self._chosen[split]) - 1}):

@@ -36,6 +36,7 @@ from typing import Any, ClassVar
 import cv2
 import numpy as np
 from pydantic import Field
+from scipy.spatial import cKDTree
 
 from uncle_bench.api import EvalProtocol, derive_seed
 
@@ -135,12 +136,7 @@ def corner_points(rgb: np.ndarray, depth: np.ndarray, *, points: int, candidates
     rng = np.random.default_rng(seed)
     centres = coords[rng.choice(len(coords), size=k, replace=False)]
     for _ in range(iterations):
-        labels = np.empty(len(coords), np.int64)
-        cc = (centres ** 2).sum(1)
-        for start in range(0, len(coords), 4096):
-            block = coords[start:start + 4096]
-            d = (block ** 2).sum(1)[:, None] + cc[None, :] - 2 * block @ centres.T
-            labels[start:start + 4096] = d.argmin(1)
+        labels = cKDTree(centres).query(coords, k=1)[1]  # the nearest centre of each point
         sums = np.zeros_like(centres)
         np.add.at(sums, labels, coords)
         counts = np.bincount(labels, minlength=k)
@@ -310,8 +306,12 @@ class NYUv2(PublisherAdapter):
             return Frames(image=centre_crop(image), sparse_depth=sparse,
                           ground_truth=centre_crop(depth), intrinsics=k)
         root, scene = self.root_path(), sample["scene"]
-        image, depth = self.raw_frame(scene, sample["image"], sample["depth"])
+        if self.want_ground_truth:  # the projected raw depth: only inspect shows it
+            image, depth = self.raw_frame(scene, sample["image"], sample["depth"])
+            depth = centre_crop(depth)
+        else:
+            image, depth = read_rgb(root / scene / sample["image"]), None
         return Frames(image=centre_crop(image), sparse_depth=sparse, intrinsics=k,
-                      ground_truth=centre_crop(depth),
+                      ground_truth=depth,
                       prev=centre_crop(read_rgb(root / scene / sample["prev"])),
                       next=centre_crop(read_rgb(root / scene / sample["next"])))
