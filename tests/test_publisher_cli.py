@@ -102,6 +102,11 @@ def test_format_auto_keeps_the_uncle_file_lists(tmp_path):
     ad = VOID(str(tmp_path))
     assert ad.resolved_format() == "uncle" and ad.num_train() == 2
     assert ad.fingerprint()["format"] == "uncle"
+    # the UnCLe lists' fingerprint covers the listed files' sizes, not only their number
+    before = ad.fingerprint()["content"]
+    first = (tmp_path / VOID(str(tmp_path))._lists().lists["eval_ground_truth"][0])
+    first.write_bytes(first.read_bytes() + b"\0")
+    assert VOID(str(tmp_path)).fingerprint()["content"] != before
     res = runner.invoke(app, ["prepare", "void", "--root", str(tmp_path), "--json"])
     assert res.exit_code == 0 and json.loads(res.stdout)["format"] == "uncle"
     forced = VOID(str(tmp_path), {"format": "publisher"})

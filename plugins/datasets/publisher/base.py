@@ -472,7 +472,7 @@ class PublisherAdapter(DatasetAdapter):
 
     def fingerprint(self) -> dict[str, Any]:
         if self.resolved_format() == "uncle":
-            return {**self._lists().fingerprint(), "format": "uncle"}
+            return {**self._lists().fingerprint(), "format": "uncle", "content": self._lists_digest()}
         m = self.manifest
         out: dict[str, Any] = {"name": self.name, "format": "publisher", "manifest": m["checksum"]}
         full = {s: list(range(len(m["splits"][s]))) for s in ("train", "test")}
@@ -481,6 +481,24 @@ class PublisherAdapter(DatasetAdapter):
 
             out["subset"] = {s: _digest(self._chosen[s]) for s in ("train", "test")}
         return out
+
+    def _lists_digest(self) -> str:
+        """SHA-256 over the UnCLe lists in use: every listed path and its file's size (so a
+        converted dataset that changed gives another fingerprint)."""
+        if getattr(self, "_digest_cache", None) is None:
+            import hashlib
+
+            h = hashlib.sha256()
+            for role, paths in sorted(self._lists().lists.items()):
+                h.update(role.encode())
+                for path in paths:
+                    try:
+                        size = os.stat(path).st_size
+                    except FileNotFoundError:
+                        size = -1
+                    h.update(f"\n{path}\t{size}".encode())
+            self._digest_cache = h.hexdigest()
+        return self._digest_cache
 
     def verify(self) -> list[str]:
         """Re-check a prepared dataset: the manifest's checksum, every file's presence and size,
