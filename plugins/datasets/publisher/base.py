@@ -265,6 +265,12 @@ class PublisherAdapter(DatasetAdapter):
         return {k: v for k, v in sorted(data.items()) if k not in self._READ_ONLY}
 
     def resolved_format(self) -> str:
+        """``publisher`` or ``uncle`` (``auto`` decided once per instance)."""
+        if getattr(self, "_format", None) is None:
+            self._format = self._detect_format()
+        return self._format
+
+    def _detect_format(self) -> str:
         fmt = self.parsed.format
         if fmt != "auto":
             return fmt
