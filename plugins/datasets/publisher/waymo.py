@@ -179,76 +179,108 @@ def _matrix(values: Any, shape: Any, where: str) -> np.ndarray:
     return data.reshape(dims)
 
 
-def read_v2_context(root: Path, split: str, context_file: str) -> Iterator[WaymoFrame]:
-    pq = _pyarrow_parquet()
-    tables = {}
-    for comp in COMPONENTS:
-        path = root / split / comp / context_file
+class _Table:
+    """One parquet component, read column by column: list columns come out as numpy arrays
+    without building Python lists (a segment's lidar table holds ~10^8 floats)."""
+
+    def __init__(self, path: Path, pq):
         if not path.is_file():
             raise DatasetError(f"Waymo v2: component file not found: {path}")
         try:
-            tables[comp] = pq.read_table(path).to_pylist()
+            self.table = pq.read_table(path)
         except Exception as exc:  # noqa: BLE001 - pyarrow raises several kinds
             raise DatasetError(f"{path}: not a readable parquet file: {exc}") from None
+        self.path = path
+        self.columns = set(self.table.column_names)
+
+    def __len__(self) -> int:
+        return self.table.num_rows
+
+    def has(self, name: str) -> bool:
+        return name in self.columns
+
+    def get(self, name: str, i: int) -> Any:
+        if name not in self.columns:
+            raise DatasetError(f"{self.path}: column {name!r} missing")
+        value = self.table.column(name)[i]
+        values = getattr(value, "values", None)  # a list scalar
+        if values is not None:
+            return values.to_numpy(zero_copy_only=False)
+        return value.as_py()
+
+    def keys(self, name: str) -> list:
+        if name not in self.columns:
+            raise DatasetError(f"{self.path}: column {name!r} missing")
+        return self.table.column(name).to_pylist()
+
+
+def read_v2_context(root: Path, split: str, context_file: str) -> Iterator[WaymoFrame]:
+    pq = _pyarrow_parquet()
+    t = {comp: _Table(root / split / comp / context_file, pq) for comp in COMPONENTS}
+    cal = t["camera_calibration"]
+    names = [_camera_id(v) for v in cal.keys("key.camera_name")]
+    if FRONT not in names:
+        raise DatasetError(f"{cal.path}: no FRONT camera")
+    i = names.index(FRONT)
+    c = "[CameraCalibrationComponent]."
+    intrinsic = np.array([cal.get(f"{c}intrinsic.{k}", i) for k in ("f_u", "f_v", "c_u", "c_v")])
+    cam_ext = np.asarray(cal.get(f"{c}extrinsic.transform", i), np.float64).reshape(4, 4)
+    size = (int(cal.get(f"{c}height", i)), int(cal.get(f"{c}width", i)))
+    lc, c = t["lidar_calibration"], "[LiDARCalibrationComponent]."
+    calib = {}
+    for i, name in enumerate(lc.keys("key.laser_name")):
+        values = lc.get(f"{c}beam_inclination.values", i) if lc.has(f"{c}beam_inclination.values") else None
+        calib[_laser_id(name)] = (
+            np.asarray(lc.get(f"{c}extrinsic.transform", i), np.float64).reshape(4, 4),
+            None if values is None or len(values) == 0 else np.asarray(values, np.float64),
+            (float(lc.get(f"{c}beam_inclination.min", i)), float(lc.get(f"{c}beam_inclination.max", i))),
+        )
+    vp = t["vehicle_pose"]
+    poses = {int(ts): i for i, ts in enumerate(vp.keys("key.frame_timestamp_micros"))}
+    pj = t["lidar_camera_projection"]
+    proj = {(int(ts), _laser_id(n)): i for i, (ts, n) in enumerate(
+        zip(pj.keys("key.frame_timestamp_micros"), pj.keys("key.laser_name")))}
+    li = t["lidar"]
+    by_frame: dict[int, list[tuple[int, int]]] = {}
+    for i, (ts, n) in enumerate(zip(li.keys("key.frame_timestamp_micros"), li.keys("key.laser_name"))):
+        by_frame.setdefault(int(ts), []).append((i, _laser_id(n)))
     where = f"{root / split}/*/{context_file}"
 
-    def col(row: dict, comp: str, name: str) -> Any:
-        key = f"[{comp}].{name}"
-        if key not in row:
-            raise DatasetError(f"{where}: column {key!r} missing")
-        return row[key]
+    def lasers(ts: int) -> list[Laser]:
+        out = []
+        for i, name in by_frame.get(ts, []):
+            if name not in calib:
+                raise DatasetError(f"{where}: lidar {name} has no lidar_calibration row")
+            j = proj.get((ts, name))
+            if j is None:
+                raise DatasetError(f"{where}: lidar {name} at {ts} has no lidar_camera_projection row")
+            laser = Laser(name, *calib[name])
+            for ret in (1, 2):
+                col = f"[LiDARComponent].range_image_return{ret}."
+                if not li.has(col + "values"):
+                    continue
+                ri = _matrix(li.get(col + "values", i), li.get(col + "shape", i), where)
+                pcol = f"[LiDARCameraProjectionComponent].range_image_return{ret}."
+                pm = _matrix(pj.get(pcol + "values", j), pj.get(pcol + "shape", j), where)
+                laser.returns.append((ri, pm.astype(np.int64)))
+            out.append(laser)
+        return out
 
-    cam = [r for r in tables["camera_calibration"] if _camera_id(r["key.camera_name"]) == FRONT]
-    if not cam:
-        raise DatasetError(f"{root / split / 'camera_calibration' / context_file}: no FRONT camera")
-    c = cam[0]
-    comp = "CameraCalibrationComponent"
-    intrinsic = np.array([col(c, comp, f"intrinsic.{k}") for k in ("f_u", "f_v", "c_u", "c_v")])
-    cam_ext = np.asarray(col(c, comp, "extrinsic.transform"), np.float64).reshape(4, 4)
-    size = (int(col(c, comp, "height")), int(col(c, comp, "width")))
-    calib = {}
-    for r in tables["lidar_calibration"]:
-        comp = "LiDARCalibrationComponent"
-        values = r.get(f"[{comp}].beam_inclination.values")
-        calib[_laser_id(r["key.laser_name"])] = (
-            np.asarray(col(r, comp, "extrinsic.transform"), np.float64).reshape(4, 4),
-            None if values is None else np.asarray(values, np.float64),
-            (float(col(r, comp, "beam_inclination.min")), float(col(r, comp, "beam_inclination.max"))),
-        )
-    poses = {int(r["key.frame_timestamp_micros"]):
-             np.asarray(col(r, "VehiclePoseComponent", "world_from_vehicle.transform"),
-                        np.float64).reshape(4, 4) for r in tables["vehicle_pose"]}
-    proj = {(int(r["key.frame_timestamp_micros"]), _laser_id(r["key.laser_name"])): r
-            for r in tables["lidar_camera_projection"]}
-    lidar: dict[int, list[Laser]] = {}
-    for r in tables["lidar"]:
-        ts, name = int(r["key.frame_timestamp_micros"]), _laser_id(r["key.laser_name"])
-        if name not in calib:
-            raise DatasetError(f"{where}: lidar {name} has no lidar_calibration row")
-        p = proj.get((ts, name))
-        if p is None:
-            raise DatasetError(f"{where}: lidar {name} at {ts} has no lidar_camera_projection row")
-        ext, incl, rng = calib[name]
-        laser = Laser(name, ext, incl, rng)
-        for ret in (1, 2):
-            values = r.get(f"[LiDARComponent].range_image_return{ret}.values")
-            if values is None:
-                continue
-            ri = _matrix(values, col(r, "LiDARComponent", f"range_image_return{ret}.shape"), where)
-            pj = _matrix(p[f"[LiDARCameraProjectionComponent].range_image_return{ret}.values"],
-                         p[f"[LiDARCameraProjectionComponent].range_image_return{ret}.shape"], where)
-            laser.returns.append((ri, pj.astype(np.int64)))
-        lidar.setdefault(ts, []).append(laser)
-    for r in tables["camera_image"]:
-        if _camera_id(r["key.camera_name"]) != FRONT:
+    ci = t["camera_image"]
+    cams = [_camera_id(v) for v in ci.keys("key.camera_name")]
+    stamps = ci.keys("key.frame_timestamp_micros")
+    contexts = ci.keys("key.segment_context_name")
+    for i, (cam, ts) in enumerate(zip(cams, stamps)):
+        if cam != FRONT:
             continue
-        ts = int(r["key.frame_timestamp_micros"])
+        ts = int(ts)
         if ts not in poses:
             raise DatasetError(f"{where}: frame {ts} has no vehicle_pose row")
-        yield WaymoFrame(context=str(r["key.segment_context_name"]), timestamp=ts,
-                         image=col(r, "CameraImageComponent", "image"), intrinsic=intrinsic,
-                         camera_extrinsic=cam_ext, size=size, vehicle_pose=poses[ts],
-                         lasers=lidar.get(ts, []))
+        pose = np.asarray(vp.get("[VehiclePoseComponent].world_from_vehicle.transform", poses[ts]),
+                          np.float64).reshape(4, 4)
+        yield WaymoFrame(context=str(contexts[i]), timestamp=ts,
+                         image=ci.get("[CameraImageComponent].image", i), intrinsic=intrinsic,
+                         camera_extrinsic=cam_ext, size=size, vehicle_pose=pose, lasers=lasers(ts))
 
 
 def _pyarrow_parquet():
