@@ -144,7 +144,7 @@ class SmallPoseNet(nn.Module):
 
 class ScaffoldUNet(DepthModel):
     name = "scaffold-unet"
-    supports_vmap = False  # the scaffold is computed with scipy
+    supports_vmap = False  # the scaffold is computed with scipy (a host value, replayed under vmap)
 
     def __init__(self, setting: Literal["indoor", "outdoor"], **options):
         opts = parse_options(ScaffoldUNetOptions, options, kind="model", name=self.name,

@@ -55,7 +55,13 @@ from pydantic import Field
 from torch import nn
 
 from uncle_bench.api import Batch
-from uncle_bench.api.ops import LossVariant, PoseNet, linear_interpolate
+from uncle_bench.api.ops import (
+    LossVariant,
+    PoseNet,
+    host_value,
+    host_values_replayed,
+    linear_interpolate,
+)
 
 from .base import PaperModel, inverse_depth_to_depth
 from .decoders import VOICED_DECODER_OFFICIAL_RULES, VOICEDDecoder
@@ -219,7 +225,7 @@ class VOICEDNet(nn.Module):
 
 class VOICEDModel(PaperModel):
     name = "voiced"
-    supports_vmap = False  # the scaffold is computed with scipy
+    supports_vmap = False  # the scaffold is computed with scipy (a host value, replayed under vmap)
     official_parameters = {"depth": 10_041_200, "pose": 1_587_776}
     official_layout = OfficialLayout(
         depth=(
@@ -250,9 +256,10 @@ class VOICEDModel(PaperModel):
     def forward_depth(self, image, sparse_depth, validity, intrinsics):
         # Host copy of the points first (a sync), then queue the image encoder (asynchronous on
         # CUDA) and interpolate on the CPU meanwhile: the scaffold overlaps the encoder.
-        points = self.scaffolder.points(sparse_depth, validity)
+        # Under the Fisher pass's vmap the scaffold is a recorded host value (uncle_bench.ops.host).
+        points = None if host_values_replayed() else self.scaffolder.points(sparse_depth, validity)
         latent_image, skips_image = self.depth_net.encoder_image(image)
-        scaffold = self.scaffolder.dense(points, sparse_depth)
+        scaffold = host_value(lambda: self.scaffolder.dense(points, sparse_depth), like=sparse_depth)
         input_depth = torch.cat([scaffold, validity.to(scaffold.dtype)], dim=1)
         return self.depth_net.decode(image.shape[-2:], latent_image, skips_image, input_depth)
 

@@ -75,7 +75,7 @@ from uncle_bench.engine.stream import make_batch
 from uncle_bench.ops.importance import FisherBackend, FisherMode, compute_fisher, ewc_penalty
 
 #: the version of this API (semantic versioning; see CONTRIBUTING)
-API_VERSION = "1.2"
+API_VERSION = "1.3"
 
 __all__ = [
     "API_VERSION",

@@ -15,6 +15,7 @@ from uncle_bench.ops.geometry import (
     transform_points,
     warp,
 )
+from uncle_bench.ops.host import host_value, host_values_replayed
 from uncle_bench.ops.losses import (
     UNIFIED,
     LossVariant,
@@ -55,6 +56,8 @@ __all__ = [
     "structure_loss",
     "unsupervised_loss",
     "PoseNet",
+    "host_value",
+    "host_values_replayed",
     "linear_interpolate",
     "scaffold_batch",
 ]

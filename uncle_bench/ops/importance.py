@@ -14,6 +14,7 @@ from uncle_bench.core.interfaces import DatasetAdapter, DepthModel, StageContext
 from uncle_bench.core.params import named_depth_parameters
 from uncle_bench.core.samples import Batch, batch_tensors, slice_batch
 from uncle_bench.core.seeding import derive_seed
+from uncle_bench.ops.host import recording, replaying
 
 __all__ = ["FisherMode", "FisherBackend", "compute_fisher", "ewc_penalty"]
 
@@ -43,8 +44,13 @@ class _LossOfSample(nn.Module):
         self.dataset = ""
 
     def forward(self, *tensors: torch.Tensor) -> torch.Tensor:
-        parts = {name: t.unsqueeze(0) for name, t in zip(self.names, tensors)}
-        return self._loss_fn(self.model, Batch(dataset=self.dataset, **parts))[0]
+        n = len(self.names)
+        parts = {name: t.unsqueeze(0) for name, t in zip(self.names, tensors[:n])}
+        batch = Batch(dataset=self.dataset, **parts)
+        if len(tensors) == n:
+            return self._loss_fn(self.model, batch)[0]
+        with replaying([t.unsqueeze(0) for t in tensors[n:]]):  # the recorded host values
+            return self._loss_fn(self.model, batch)[0]
 
 
 def _grads(loss: torch.Tensor, params: list[torch.Tensor]) -> list[torch.Tensor]:
@@ -52,9 +58,24 @@ def _grads(loss: torch.Tensor, params: list[torch.Tensor]) -> list[torch.Tensor]
     return [torch.zeros_like(p) if g is None else g for g, p in zip(grads, params)]
 
 
+def _record_host_values(wrapper: _LossOfSample, batch: Batch) -> list[torch.Tensor]:
+    """The host values (:mod:`uncle_bench.ops.host`) of the loss of ``batch``, computed once for
+    the whole batch (no gradients), each ``(N, ...)``."""
+    with torch.no_grad(), recording() as tape:
+        wrapper._loss_fn(wrapper.model, batch)
+    for i, value in enumerate(tape.values):
+        if value.dim() == 0 or value.shape[0] != len(batch):
+            raise RuntimeError(
+                f"host value #{i + 1} has shape {tuple(value.shape)}; a per-sample replay needs "
+                f"the batch ({len(batch)}) as its first dimension"
+            )
+    return tape.values
+
+
 def _per_sample_vmap(wrapper: _LossOfSample, params: dict[str, torch.Tensor], batch: Batch,
-                     chunk_size: int | None) -> list[torch.Tensor]:
-    """Sum over the samples of ``batch`` of the squared per-sample gradients (torch.func)."""
+                     chunk_size: int | None, host: bool = False) -> list[torch.Tensor]:
+    """Sum over the samples of ``batch`` of the squared per-sample gradients (torch.func). With
+    ``host``, the model's host values are recorded on the batch first and replayed per sample."""
     from torch.func import functional_call, grad, vmap
 
     # every other parameter goes in detached too, so no graph of the outer autograd level is built
@@ -69,6 +90,8 @@ def _per_sample_vmap(wrapper: _LossOfSample, params: dict[str, torch.Tensor], ba
     tensors = batch_tensors(batch)
     wrapper.names, wrapper.dataset = tuple(tensors), batch.dataset
     inputs = tuple(tensors.values())
+    if host:
+        inputs += tuple(_record_host_values(wrapper, batch))
     per_sample = vmap(grad(loss), in_dims=(None,) + (0,) * len(inputs), chunk_size=chunk_size)(
         detached, *inputs
     )
@@ -91,9 +114,13 @@ def compute_fisher(
 
     * ``mode="per_sample"``: ``F = 1/N sum_i (d L_i / d theta)^2``, ``L_i`` the loss of sample i
       alone (the empirical Fisher). ``backend`` ``"vmap"`` computes a whole batch's per-sample
-      gradients with ``torch.func.vmap(grad(...))``; ``"loop"`` runs one backward per sample
-      (for models whose forward leaves torch, e.g. a scipy scaffold); ``"auto"`` tries vmap on the
-      first batch and falls back to the loop with a warning.
+      gradients with ``torch.func.vmap(grad(...))``; ``"loop"`` runs one backward per sample;
+      ``"auto"`` tries vmap on the first batch and falls back to the loop (with a warning unless
+      the model says ``supports_vmap = False``). For a model whose forward leaves torch
+      (``supports_vmap = False``, e.g. a SciPy scaffold) vmap first runs the loss once on the
+      whole batch without gradients, recording the values computed outside torch
+      (:func:`uncle_bench.ops.host.host_value`), and replays each sample's slice inside vmap.
+      Vmap and loop agree to float32 rounding (a different reduction order), not bit for bit.
     * ``mode="per_batch"``: ``F = 1/N sum_b (d Lbar_b / d theta)^2``, ``Lbar_b`` the batch-mean
       loss (the official code's normalisation: squared batch gradients over the dataset size).
 
@@ -116,8 +143,7 @@ def compute_fisher(
     acc = [torch.zeros_like(p, memory_format=torch.contiguous_format) for p in plist]
     wrapper = _LossOfSample(model, ctx.loss_fn)
     used = "batch" if mode == "per_batch" else backend
-    if used == "auto" and not getattr(model, "supports_vmap", True):
-        used = "loop"  # the model says vmap cannot trace it: do not try
+    host = not getattr(model, "supports_vmap", True)  # vmap needs the recorded host values
     was_training = model.training
     model.eval()
     try:
@@ -129,17 +155,18 @@ def compute_fisher(
                 continue
             if used in ("auto", "vmap"):
                 try:
-                    squares = _per_sample_vmap(wrapper, params, batch, None)
+                    squares = _per_sample_vmap(wrapper, params, batch, None, host)
                 except Exception as exc:  # noqa: BLE001 - any vmap failure means "not vmap-able"
                     if used == "vmap":
                         raise
-                    warnings.warn(
-                        f"{desc}: model {type(model).__name__} does not support torch.func.vmap "
-                        f"({type(exc).__name__}: {str(exc)[:200]}); computing per-sample gradients "
-                        "with one backward pass per sample",
-                        RuntimeWarning,
-                        stacklevel=2,
-                    )
+                    if not host:  # a model that declared it leaves torch falls back quietly
+                        warnings.warn(
+                            f"{desc}: model {type(model).__name__} does not support torch.func.vmap "
+                            f"({type(exc).__name__}: {str(exc)[:200]}); computing per-sample gradients "
+                            "with one backward pass per sample",
+                            RuntimeWarning,
+                            stacklevel=2,
+                        )
                     used = "loop"
                 else:
                     used = "vmap"

@@ -31,6 +31,8 @@ import numpy as np
 import torch
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
+from uncle_bench.ops.host import host_value
+
 Fill = Literal["zero", "nearest"]
 
 __all__ = ["Fill", "linear_interpolate", "scaffold_batch"]
@@ -148,9 +150,14 @@ def _pool() -> ThreadPoolExecutor:
 
 def scaffold_batch(sparse_depth: torch.Tensor, fill: Fill = "zero") -> torch.Tensor:
     """Apply :func:`linear_interpolate` to each map of an ``(N, 1, H, W)`` tensor (on the CPU,
-    samples in parallel threads), returning a tensor of the same shape, dtype and device."""
+    samples in parallel threads), returning a tensor of the same shape, dtype and device. A
+    :func:`~uncle_bench.ops.host.host_value` (recorded/replayed in the Fisher pass's vmap)."""
     if sparse_depth.dim() != 4 or sparse_depth.shape[1] != 1:
         raise ValueError(f"scaffold_batch expects (N, 1, H, W), got {tuple(sparse_depth.shape)}")
+    return host_value(lambda: _scaffold_batch(sparse_depth, fill), like=sparse_depth)
+
+
+def _scaffold_batch(sparse_depth: torch.Tensor, fill: Fill) -> torch.Tensor:
     maps = sparse_depth.detach().to("cpu", torch.float32).numpy()
     if len(maps) > 1:
         dense_maps = list(_pool().map(lambda m: linear_interpolate(m[0], fill), maps))
