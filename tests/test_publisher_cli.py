@@ -187,3 +187,34 @@ def test_run_kitti_waymo_vkitti_on_publisher_trees(tmp_path):
                                                                       **config.data.common_options})
         assert adapter.fingerprint()["manifest"] == manifest["checksum"]
         assert run["data_fingerprints"][name] == stable_hash(adapter.fingerprint())
+
+
+def test_an_interrupted_prepare_resumes_with_the_derived_files_it_wrote(tmp_path, monkeypatch):
+    from publisher_fixtures import write_scannet
+
+    from uncle_bench_plugins.datasets.publisher import ScanNet
+    from uncle_bench_plugins.datasets.publisher import scannet as scannet_module
+
+    write_scannet(tmp_path, n_frames=4)
+    opts = {"format": "publisher", "train_subsample": 1, "test_subsample": 1,
+            "min_points_train": 10, "min_points_test": 10}
+    real, calls = scannet_module.fast_points, []
+
+    def interrupted(*args, **kwargs):  # the fourth frame's corners never get computed
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(scannet_module, "fast_points", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        ScanNet(str(tmp_path), opts).prepare()
+    prepared = tmp_path / ".uncle-bench" / "scannet"
+    assert not (prepared / "manifest.json").exists()
+    written = sorted(prepared.rglob("*.png"))
+    assert len(written) == 3 and not list(prepared.rglob("*.tmp"))
+    monkeypatch.setattr(scannet_module, "fast_points", lambda *a, **k: (calls.append(2), real(*a, **k))[1])
+    ad = ScanNet(str(tmp_path), opts)
+    ad.prepare()
+    assert calls.count(2) == 2 + 4 - 3  # only the frames not yet written: 2 train + 4 test - 3
+    assert ad.num_train() == 2 and ad.num_eval() == 4
