@@ -1,6 +1,7 @@
 """The results database (SQLAlchemy 2; SQLite by default, any SQLAlchemy URL accepted).
 
-Tables:
+Tables (the schema is built and upgraded by the Alembic migrations in ``migrations/``, shipped
+with the package, from the first released schema on; :data:`SCHEMA_REVISION` is this version's):
 
 * ``runs``: one row per ``uncle-bench run`` with its provenance (harness version, plugins and
   their versions, the resolved config and its hash, seed, torch version, device, wall time).
@@ -169,10 +170,9 @@ def normalize_url(url_or_path: str) -> str:
     return f"sqlite:///{Path(url_or_path).expanduser().resolve()}"
 
 
-#: columns added after the first release, with their SQL type: added to an older database on open
-_MIGRATIONS = {"runs": {"lease_owner": "VARCHAR(128)", "lease_heartbeat": "TIMESTAMP",
-                        "num_threads": "INTEGER", "protocol_version": "VARCHAR(16)",
-                        "data_fingerprints": "JSON"}}
+#: the schema revision this version writes (``uncle_bench/results/migrations/versions``)
+SCHEMA_REVISION = "0003"
+MIGRATIONS_DIR = Path(__file__).resolve().parent / "migrations"
 #: run states: a run is ``running`` while a process holds its lease
 STATUSES = ("running", "complete", "failed", "interrupted")
 
@@ -253,8 +253,8 @@ class ResultStore:
     """Single, transactional writer (and reader) of the results database.
 
     Opening is safe under concurrent first use: SQLite runs in WAL mode with a 60 s busy timeout,
-    and creating the schema tolerates another process creating it at the same moment. Columns
-    added since a database was made are added on open (:data:`_MIGRATIONS`).
+    and creating the schema tolerates another process creating it at the same moment. A
+    database of an older schema is migrated on open (Alembic, :data:`MIGRATIONS_DIR`).
     """
 
     def __init__(self, url: str):
@@ -286,30 +286,55 @@ class ResultStore:
         except DBAPIError as exc:
             self.engine.dispose()
             raise StoreError(f"--db {url}: {_reason(exc)}") from None
+        except BaseException:
+            self.engine.dispose()
+            raise
 
     def _create_schema(self, attempts: int = 5) -> None:
+        """Bring the schema to :data:`SCHEMA_REVISION` with the Alembic migrations (a new
+        database from nothing, an older one from its revision; one made before the migrations
+        existed from the first released schema, whose tables it has)."""
         for attempt in range(attempts):
             try:
-                Base.metadata.create_all(self.engine)
-                self._migrate()
+                revision = self.schema_revision()
+                if revision == SCHEMA_REVISION:
+                    return
+                known = {p.name.split("_")[0] for p in (MIGRATIONS_DIR / "versions").glob("*.py")}
+                if revision is not None and revision not in known:
+                    raise StoreError(
+                        f"--db {self.shown}: the database has schema revision {revision!r}, "
+                        f"which this uncle-bench ({SCHEMA_REVISION}) does not know; it was "
+                        "written by a newer version: upgrade uncle-bench"
+                    )
+                self._upgrade()
                 return
-            except OperationalError as exc:  # another process created a table in between
+            except OperationalError as exc:  # SQLite: another opener created a table in between
                 if "already exists" not in str(exc.orig) or attempt == attempts - 1:
                     raise
                 time.sleep(0.05 * (attempt + 1))
 
-    def _migrate(self) -> None:
-        inspector = inspect(self.engine)
-        for table, columns in _MIGRATIONS.items():
-            have = {c["name"] for c in inspector.get_columns(table)}
-            for name, sql_type in columns.items():
-                if name not in have:
-                    try:
-                        with self.engine.begin() as conn:
-                            conn.execute(text(f"ALTER TABLE {table} ADD COLUMN {name} {sql_type}"))
-                    except OperationalError as exc:  # added by a concurrent opener
-                        if "duplicate column" not in str(exc.orig).lower():
-                            raise
+    def schema_revision(self) -> str | None:
+        """The database's Alembic revision (``None``: none recorded)."""
+        with self.engine.connect() as conn:
+            if not inspect(conn).has_table("alembic_version"):
+                return None
+            return conn.execute(text("SELECT version_num FROM alembic_version")).scalar()
+
+    def _upgrade(self) -> None:
+        from alembic import command
+        from alembic.config import Config
+
+        config = Config()
+        config.set_main_option("script_location", str(MIGRATIONS_DIR))
+        with self.engine.begin() as conn:
+            if conn.dialect.name == "postgresql":
+                # one migrating process at a time; the others wait, then find the new revision
+                conn.execute(text("SELECT pg_advisory_xact_lock(7510436101)"))
+            config.attributes["connection"] = conn
+            command.upgrade(config, "head")
+        if self.schema_revision() != SCHEMA_REVISION:
+            raise StoreError(f"--db {self.shown}: schema revision {self.schema_revision()!r} after "
+                             f"the migrations, expected {SCHEMA_REVISION!r}")
 
     def close(self) -> None:
         self.engine.dispose()
