@@ -524,14 +524,17 @@ class PublisherAdapter(DatasetAdapter):
             problems.append(f"{path}: prepared with options {self._manifest['params']}, "
                             f"these are {self.manifest_params()}")
         if not problems:
-            self.want_ground_truth = True
             self._select()
-            for split in ("train", "test"):
-                for i in sorted({0, len(self._chosen[split]) - 1}):
-                    try:
-                        self.load(split, self.entry(split, i)).check(self.name)  # type: ignore[arg-type]
-                    except (DatasetError, OSError, ValueError) as exc:
-                        problems.append(f"{split} sample {i}: {exc}")
+            self.want_ground_truth = True
+            try:
+                for split in ("train", "test"):
+                    for i in sorted({0, len(self._chosen[split]) - 1}):
+                        try:
+                            self.load(split, self.entry(split, i)).check(self.name)  # type: ignore[arg-type]
+                        except (DatasetError, OSError, ValueError) as exc:
+                            problems.append(f"{split} sample {i}: {exc}")
+            finally:
+                self.want_ground_truth = False
         return problems
 
     def __getstate__(self):  # DataLoader workers: no open file handles travel

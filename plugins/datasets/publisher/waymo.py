@@ -5,7 +5,8 @@ components ``camera_image``, ``camera_calibration``, ``lidar``, ``lidar_calibrat
 ``lidar_camera_projection`` and ``vehicle_pose``; read with pyarrow, the extra
 ``uncle-bench[waymo]``) or v1 segment files (``**/segment-*.tfrecord``; read with this module's
 own TFRecord framing and protobuf wire decoder, no extra needed). ``training`` is the training
-split, ``validation`` the evaluation split (``test_split``).
+split, ``validation`` the evaluation split (``train_split`` / ``test_split``; a v1 record belongs
+to the split whose name starts one of its folders, e.g. ``training_0000/`` of the tar shards).
 
 The official UnCLe code has no Waymo preparation; the choices here (CONTRIBUTING, "Waymo"):
 
@@ -482,8 +483,9 @@ class Waymo(PublisherAdapter):
                 out[split].append((p.name, p))
             return "waymo-v2-parquet", out
         for p in sorted(root.rglob("*.tfrecord")):
-            parts = p.relative_to(root).parts
-            split = "test" if o.test_split in parts else "train" if o.train_split in parts else None
+            folders = p.relative_to(root).parts[:-1]  # training/, training_0000/ (the tar shards)
+            split = ("test" if any(f.startswith(o.test_split) for f in folders) else
+                     "train" if any(f.startswith(o.train_split) for f in folders) else None)
             if split:
                 out[split].append((p.name, p))
         return "waymo-v1-tfrecord", out
