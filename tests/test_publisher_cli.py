@@ -109,6 +109,13 @@ def test_format_auto_keeps_the_uncle_file_lists(tmp_path):
     assert VOID(str(tmp_path)).fingerprint()["content"] != before
     res = runner.invoke(app, ["prepare", "void", "--root", str(tmp_path), "--json"])
     assert res.exit_code == 0 and json.loads(res.stdout)["format"] == "uncle"
+    out = tmp_path / "s.npz"  # inspect works on the UnCLe lists too (the interface default)
+    res = runner.invoke(app, ["inspect", "void", "--root", str(tmp_path), "--split", "test",
+                              "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    with np.load(out) as z:
+        assert z["image"].dtype == np.uint8 and z["ground_truth"].dtype == np.float32
+        assert z["image"].shape[:2] == z["sparse_depth"].shape == z["validity"].shape
     forced = VOID(str(tmp_path), {"format": "publisher"})
     with pytest.raises(ValueError, match=r"list .*void_1500/train_image.txt not found"):
         forced.prepare()

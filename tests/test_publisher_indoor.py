@@ -120,6 +120,18 @@ def test_scannet_truncated_sens_names_the_file(tmp_path):
         ScanNet(str(tmp_path), {"format": "publisher"}).prepare()
 
 
+def test_scannet_skips_a_truncated_sens_when_asked(tmp_path):
+    write_scannet(tmp_path, train=("scene0000_00", "scene0001_00"), n_frames=3)
+    path = tmp_path / "scans/scene0001_00/scene0001_00.sens"
+    path.write_bytes(path.read_bytes()[:-5000])
+    ad = ScanNet(str(tmp_path), {"format": "publisher", "on_bad_sample": "skip",
+                                 "train_subsample": 1, "min_points_train": 10, "min_points_test": 10})
+    ad.prepare()
+    assert {ad.entry("train", i)["sens"] for i in range(ad.num_train())} == {"scans/scene0000_00/scene0000_00.sens"}
+    [skipped] = [s for s in ad.manifest["skipped"] if "truncated" in s["reason"]]
+    assert skipped["path"] == str(path) and "frame 2" in skipped["reason"]
+
+
 def test_scannet_drops_frames_with_too_few_points(tmp_path):
     write_scannet(tmp_path, n_frames=4)
     ad = ScanNet(str(tmp_path), {"format": "publisher", "train_subsample": 1, "test_subsample": 1,
