@@ -220,9 +220,11 @@ def worker(row: str, official: Path, batch: int, repeats: int, warmup: int) -> d
 
 
 def format_table(results: list[dict]) -> str:
+    """The Markdown table of ``results`` (one row per worker result)."""
     head = ("| model | setting | size, batch | official step s | ours step s | ratio | "
-            "official infer ms | ours infer ms | ratio | step CPU-s official / ours |")
-    lines = [head, "|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+            "official infer ms | ours infer ms | ratio | step CPU-s official / ours | "
+            "infer CPU-ms official / ours |")
+    lines = [head, "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in results:
         s_ratio = r["ours_step_median"] / r["official_step_median"]
         i_ratio = r["ours_infer_median"] / r["official_infer_median"]
@@ -230,7 +232,8 @@ def format_table(results: list[dict]) -> str:
             f"| {r['model']} | {r['setting']} | {r['size']} b{r['batch']} | "
             f"{r['official_step_median']:.2f} | {r['ours_step_median']:.2f} | {s_ratio:.2f} | "
             f"{r['official_infer_median']:.0f} | {r['ours_infer_median']:.0f} | {i_ratio:.2f} | "
-            f"{r['official_step_cpu_median']:.2f} / {r['ours_step_cpu_median']:.2f} |"
+            f"{r['official_step_cpu_median']:.2f} / {r['ours_step_cpu_median']:.2f} | "
+            f"{r['official_infer_cpu_median']:.0f} / {r['ours_infer_cpu_median']:.0f} |"
         )
     return "\n".join(lines)
 
@@ -247,9 +250,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--warmup", type=int, default=1)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path, default=None, help="also write the results as JSON")
+    ap.add_argument("--table-from", type=Path, default=None, metavar="JSON",
+                    help="print the table of earlier --json files (comma list) and exit")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 
+    if args.table_from is not None:
+        results = [r for p in str(args.table_from).split(",") for r in json.loads(Path(p).read_text())]
+        print(format_table(results))
+        return 0
     if args.worker:
         import torch
 
@@ -287,6 +296,7 @@ def main(argv: list[str] | None = None) -> int:
               f"(official / ours; load {os.getloadavg()[0]:.1f})", flush=True)
     print()
     print(format_table(results))
+    print("(median of wall seconds per step and ms per frame; CPU: median CPU time of this process)")
     if args.json:
         tmp = args.json.with_suffix(args.json.suffix + ".tmp")
         tmp.write_text(json.dumps(results, indent=1))
