@@ -155,3 +155,17 @@ def _same(a, b) -> bool:
         return isinstance(b, (list, tuple)) and len(a) == len(b) and all(
             _same(x, y) for x, y in zip(a, b))
     return a == b
+
+
+def test_plain_runs_use_the_cache_only_when_the_environment_says_so(tmp_path, monkeypatch):
+    from uncle_bench.engine.cache import CACHE_ENV, cache_from_env
+
+    monkeypatch.delenv(CACHE_ENV, raising=False)
+    assert cache_from_env(tmp_path) is None
+    for off in ("0", "off", ""):
+        monkeypatch.setenv(CACHE_ENV, off)
+        assert cache_from_env(tmp_path) is None
+    monkeypatch.setenv(CACHE_ENV, "1")
+    assert cache_from_env(tmp_path).root == tmp_path / "cache"
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path / "elsewhere"))
+    assert cache_from_env(tmp_path).root == tmp_path / "elsewhere"

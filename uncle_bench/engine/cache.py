@@ -144,7 +144,8 @@ def run_training_keys(run: "RunState") -> list[str]:
         return run.training_keys
     config = run.config
     factory = run.registry.model(config.model.name)
-    code = ["uncle_bench", factory.__module__, *(type(a).__module__ for a in run.adapters)]
+    module = getattr(factory, "__module__", None) or type(factory).__module__  # a partial has none
+    code = ["uncle_bench", module, *(type(a).__module__ for a in run.adapters)]
     environment = environment_identity(config, device=_device_name(run.device), code=code,
                                        num_threads=torch.get_num_threads())
     keys, previous = [], untrained_training_key(config, environment)
