@@ -1,8 +1,9 @@
 """Can a twin be learned without ground truth? Four probes per synthetic twin.
 
 1. **Loss of the truth against the loss of the interpolation** (spec/synthetic-feasibility.md):
-   the unsupervised loss (given poses, ``--w-smoothness``) of fixed depth maps on the first 16
-   training triplets: the rendered depth (sky set to the setting's maximum prediction depth; the
+   the unsupervised loss (given poses; the ``quick`` preset's loss for the twin's setting, its
+   ``loss.per_setting`` entry applied, or ``--w-smoothness`` / ``--smoothness``) of fixed depth
+   maps on the first 16 training triplets: the rendered depth (sky set to the setting's maximum prediction depth; the
    measured values at the sparse points, as ``scaffold-unet`` keeps them), the nearest-filled
    linear scaffold that ``scaffold-unet`` starts from, that scaffold scaled by 0.8 and 1.25, and
    a collapsed ``scaffold-unet`` (its minimum depth everywhere but at the measurements, which its
@@ -23,7 +24,8 @@
 Usage::
 
     python bench/feasibility.py [--twins synthetic-kitti ...] [--w-smoothness 0.1]
-        [--steps 200] [--lr 1e-3] [--option height=96 ...] [--threads 2] [--seed 0]
+        [--smoothness metric|mean_normalised|mean_normalised_inverse] [--steps 200]
+        [--lr 1e-3] [--option height=96 ...] [--threads 2] [--seed 0]
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
 from uncle_bench.api import load_registry  # noqa: E402
+from uncle_bench.engine.config import PRESETS  # noqa: E402
 from uncle_bench.engine.stream import BatchStream, make_batch  # noqa: E402
 from uncle_bench.evaluation.errors import bottom_center_crop, evaluate  # noqa: E402
 from uncle_bench.ops.geometry import warp  # noqa: E402
@@ -51,9 +54,10 @@ BINS = {"indoor": [0.0, 1.5, 3.0, 5.0, 10.0], "outdoor": [0.0, 5.0, 10.0, 20.0, 
 class FixedDepth:
     """Stands in for a model in :func:`unsupervised_loss`: returns a given depth map."""
 
-    def __init__(self, depth: torch.Tensor, max_depth: float):
+    def __init__(self, depth: torch.Tensor, max_depth: float, setting: str | None = None):
         self.depth = depth
         self.max_depth = max_depth
+        self.setting = setting  # the loss's per-setting weights follow it
 
     def forward_depth(self, *inputs):
         return self.depth
@@ -93,15 +97,28 @@ def probe_losses(
         ("collapsed", collapsed),
     ]:
         total, terms, _ = unsupervised_loss(
-            FixedDepth(depth, max_depth), batch, weights, pose_source="dataset"
+            FixedDepth(depth, max_depth, adapter.setting), batch, weights, pose_source="dataset"
         )
         out[label] = {"total": float(total), **{k: float(v) for k, v in terms.items()}}
     return out
 
 
-def loss_probe(adapter, depth_range: tuple[float, float], w_smoothness: float) -> None:
-    print(f"  loss at w_smoothness {w_smoothness} (16 training triplets, given poses):")
-    weights = LossWeights(w_smoothness=w_smoothness)
+def probe_weights(
+    setting: str, w_smoothness: float | None = None, smoothness: str | None = None
+) -> LossWeights:
+    """The ``quick`` preset's loss weights for ``setting`` (its ``per_setting`` entry applied),
+    with ``w_smoothness`` / ``smoothness`` replaced where given."""
+    weights = LossWeights(**PRESETS["quick"]["loss"]).for_setting(setting)
+    changes = {k: v for k, v in (("w_smoothness", w_smoothness), ("smoothness", smoothness))
+               if v is not None}
+    return weights.model_copy(update=changes) if changes else weights
+
+
+def loss_probe(adapter, depth_range: tuple[float, float], weights: LossWeights) -> None:
+    print(
+        f"  loss at w_smoothness {weights.w_smoothness} on {weights.smoothness} depth "
+        "(16 training triplets, given poses):"
+    )
     for label, terms in probe_losses(adapter, weights, depth_range).items():
         parts = "  ".join(f"{k} {v:.4f}" for k, v in terms.items() if k != "total")
         print(f"    {label:16s} total {terms['total']:.4f}   ({parts})")
@@ -119,7 +136,7 @@ def flat_probe(adapter, min_depth: float, max_depth: float, n: int = 16) -> None
         level = min(min_depth * factor, max_depth)
         depth = torch.where(free, torch.full_like(batch.sparse_depth, level), batch.sparse_depth)
         total, _, _ = unsupervised_loss(
-            FixedDepth(depth, max_depth), batch, photometric, pose_source="dataset"
+            FixedDepth(depth, max_depth, adapter.setting), batch, photometric, pose_source="dataset"
         )
         _, inside = warp(batch.next, depth, batch.intrinsics, batch.pose_next)
         print(f"    {level:6.2f} m   {float(total):.4f}   {float(inside[free].mean()):.3f}")
@@ -132,7 +149,7 @@ def photometric_probe(adapter, max_depth: float, bins: list[float]) -> None:
 
     def loss(depth):
         total, _, _ = unsupervised_loss(
-            FixedDepth(depth, max_depth), batch, photometric, pose_source="dataset"
+            FixedDepth(depth, max_depth, adapter.setting), batch, photometric, pose_source="dataset"
         )
         return float(total)
 
@@ -167,12 +184,11 @@ def _binned_mae(model, frames, bins) -> np.ndarray:
     return sums
 
 
-def training_probe(registry, adapter, bins, steps, lr, w_smoothness, seed) -> None:
+def training_probe(registry, adapter, bins, steps, lr, weights: LossWeights, seed) -> None:
     torch.manual_seed(seed)
     untrained = registry.model("scaffold-unet")(adapter.setting).eval()
     model = registry.model("scaffold-unet")(adapter.setting)
     optimizer = torch.optim.Adam(model.parameters(), lr=lr)
-    weights = LossWeights(w_smoothness=w_smoothness)
     stream = iter(BatchStream(adapter, 8, seed, 1, None))
     start = time.perf_counter()
     before = evaluate(untrained, adapter, batch_size=8)
@@ -221,7 +237,11 @@ def training_probe(registry, adapter, bins, steps, lr, w_smoothness, seed) -> No
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--twins", nargs="+", default=["synthetic-nyu_v2", "synthetic-kitti"])
-    parser.add_argument("--w-smoothness", type=float, default=0.1)
+    parser.add_argument("--w-smoothness", type=float, default=None,
+                        help="smoothness weight (default: the quick preset's for the setting)")
+    parser.add_argument("--smoothness", default=None,
+                        choices=["metric", "mean_normalised", "mean_normalised_inverse"],
+                        help="what smoothness acts on (default: the quick preset's)")
     parser.add_argument("--steps", type=int, default=0, help="training probe steps (0: skip)")
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--num-train", type=int, default=384)
@@ -250,12 +270,13 @@ def main(argv: list[str] | None = None) -> int:
         min_depth, max_depth = registry.model("scaffold-unet")(adapter.setting).prediction_range
         bins = BINS[adapter.setting]
         print(f"{name} ({adapter.setting}, {adapter.num_train()} training triplets)")
-        loss_probe(adapter, (min_depth, max_depth), args.w_smoothness)
+        weights = probe_weights(adapter.setting, args.w_smoothness, args.smoothness)
+        loss_probe(adapter, (min_depth, max_depth), weights)
         flat_probe(adapter, min_depth, max_depth)
         photometric_probe(adapter, max_depth, bins)
         if args.steps > 0:
             training_probe(
-                registry, adapter, bins, args.steps, args.lr, args.w_smoothness, args.seed
+                registry, adapter, bins, args.steps, args.lr, weights, args.seed
             )
     return 0
 

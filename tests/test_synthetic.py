@@ -399,8 +399,8 @@ def _feasibility():
 
 _SMOOTHNESS_BOUND = pytest.mark.xfail(
     strict=True,
-    reason="known limit (README): the quick preset's w_smoothness 0.1 on metric depth up to 100 m "
-    "makes the scaffold score lower than the truth on the VKITTI and Waymo twins",
+    reason="known limit (README, issue 12): the quick preset's w_smoothness 0.1 on metric depth up "
+    "to 100 m makes the scaffold score lower than the truth on the VKITTI and Waymo twins",
 )
 
 
@@ -416,10 +416,53 @@ _SMOOTHNESS_BOUND = pytest.mark.xfail(
 def test_the_truth_scores_a_lower_loss_than_the_scaffold_at_the_quick_weights(tmp_path_factory, name):
     """Something to learn (spec/synthetic-feasibility.md): under the ``quick`` preset's loss
     weights and the given poses, the rendered depth (sky at the outdoor prediction maximum)
-    scores a lower unsupervised loss than the scaffold ``scaffold-unet`` starts from."""
+    scores a lower unsupervised loss than the scaffold ``scaffold-unet`` starts from. The
+    preset's weights for the twin's setting apply (``loss.per_setting``), as in a run."""
     ad = BY_NAME[name](str(tmp_path_factory.mktemp("feasibility")), {"num_train": 16, "num_eval": 1})
     depth_range = load_registry().model("scaffold-unet")(ad.setting).prediction_range
-    weights = LossWeights(**PRESETS["quick"]["loss"])
-    losses = _feasibility().probe_losses(ad, weights, depth_range, n=16)
+    feasibility = _feasibility()
+    weights = feasibility.probe_weights(ad.setting)
+    assert weights == LossWeights(**PRESETS["quick"]["loss"]).for_setting(ad.setting)
+    losses = feasibility.probe_losses(ad, weights, depth_range, n=16)
     totals = {k: losses[k]["total"] for k in ("truth", "scaffold")}
     assert totals["truth"] < 0.97 * totals["scaffold"], totals
+
+
+# --------------------------------------------------------------------------------------------
+# Outdoor levers (issue 12): a scan sparser than its accumulated ground truth; a street that ends
+# --------------------------------------------------------------------------------------------
+
+
+def test_accumulated_ground_truth_keeps_its_own_line_spacing_under_a_sparser_scan():
+    import dataclasses
+
+    from uncle_bench_plugins.datasets.synthetic import sensors
+
+    spec = SPECS["synthetic-kitti"]
+    K = spec.intrinsics(48, 160)
+    depth = np.full((48, 160), 12.0, np.float32)
+    dense, sparse_scan = spec.lidar, dataclasses.replace(spec.lidar, row_px=4.4, gt_row_px=2.2)
+
+    def densities(lidar):
+        rng = np.random.default_rng(0)
+        scan = sensors.lidar_points(lidar, K, depth, rng)
+        gt = sensors.accumulated_lidar(lidar, K, depth, scan, rng)
+        return float(np.mean(scan > 0)), float(np.mean(gt > 0))
+
+    (scan_a, gt_a), (scan_b, gt_b) = densities(dense), densities(sparse_scan)
+    assert scan_b < 0.6 * scan_a  # half the lines
+    assert gt_b > 0.85 * gt_a  # the ground truth keeps the 2.2-px sweeps
+    assert spec.lidar.gt_row_px is None  # the shipped twins are unchanged
+
+
+def test_a_street_that_ends_blocks_the_road_beyond_the_trajectory():
+    import dataclasses
+
+    from uncle_bench_plugins.datasets.synthetic import scenes
+
+    style = dataclasses.replace(scenes.OUTDOOR_STYLES["kitti"], close=(25.0, 30.0))
+    scene, info = scenes.build_outdoor(style, np.random.default_rng(3), 20.0)
+    across = (scene.lo[:, 0] < 0.0) & (scene.hi[:, 0] > 0.0) & (scene.lo[:, 2] > 44.0)
+    across &= (scene.lo[:, 2] < 53.0) & (scene.hi[:, 1] > 3.0)
+    assert across.any()  # a facade across the road 25-30 m beyond the trajectory's 20 m
+    assert scenes.OUTDOOR_STYLES["kitti"].close is None

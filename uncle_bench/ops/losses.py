@@ -24,8 +24,9 @@ The image weight ``w`` of the colour and SSIM terms is ``batch.image_validity`` 
 come from the image and not from augmentation padding; ``None`` = all ones), as the official
 ``validity_map_image0``. Warped images are sampled with border padding and **not** masked by the
 ``inside`` map of :func:`uncle_bench.ops.geometry.warp` (no auto-masking, no min-reprojection), as
-in the official code. Smoothness acts on metric depth. Outlier removal (7 x 7, 1.5 m) filters the
-sparse-depth target.
+in the official code. Smoothness acts on metric depth (``LossWeights.smoothness`` can normalise it
+first, :func:`smoothness_target`; ``LossWeights.per_setting`` holds values for one setting).
+Outlier removal (7 x 7, 1.5 m) filters the sparse-depth target.
 
 Where this code differs from the official code on purpose: a denominator that would be 0 (a sample
 without sparse points, an all-zero image weight) is clamped to 1e-8, so that sample contributes 0
@@ -41,7 +42,14 @@ from typing import Any, Literal
 
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, ConfigDict, Field, model_serializer
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    model_serializer,
+    model_validator,
+)
 
 from uncle_bench.core.interfaces import DepthModel
 from uncle_bench.core.samples import Batch
@@ -55,6 +63,7 @@ __all__ = [
     "structure_loss",
     "sparse_depth_loss",
     "smoothness_loss",
+    "smoothness_target",
     "remove_outliers",
     "LossWeights",
     "LossVariant",
@@ -194,6 +203,34 @@ def smoothness_loss(depth: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
     return (torch.exp(-image_dx) * depth_dx).mean() + (torch.exp(-image_dy) * depth_dy).mean()
 
 
+SmoothnessTarget = Literal["metric", "mean_normalised", "mean_normalised_inverse"]
+
+
+def smoothness_target(depth: torch.Tensor, target: SmoothnessTarget = "metric") -> torch.Tensor:
+    """What :func:`smoothness_loss` acts on (``depth`` ``(N, 1, H, W)``, metres):
+
+    * ``"metric"``: the depth itself (the official form);
+    * ``"mean_normalised"``: each sample's depth over its mean, ``d / mean_{h,w} d`` (independent
+      of the scene's scale);
+    * ``"mean_normalised_inverse"``: each sample's inverse depth over its mean,
+      ``(1/d) / mean_{h,w}(1/d)``, as Monodepth2's smoothness: far pixels (sky, the end of a
+      street) differ little in inverse depth, so the term does not drag them towards each other.
+
+    The means are not detached (as Monodepth2); they are clamped to 1e-8.
+    """
+    if target == "metric":
+        return depth
+    if target == "mean_normalised":
+        return depth / depth.mean(dim=(1, 2, 3), keepdim=True).clamp(min=1e-8)
+    if target == "mean_normalised_inverse":
+        inverse = 1.0 / depth.clamp(min=1e-8)
+        return inverse / inverse.mean(dim=(1, 2, 3), keepdim=True).clamp(min=1e-8)
+    raise ValueError(
+        "smoothness target must be 'metric', 'mean_normalised' or 'mean_normalised_inverse', "
+        f"got {target!r}"
+    )
+
+
 def remove_outliers(
     sparse_depth: torch.Tensor, kernel_size: int = 7, threshold: float = 1.5
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -238,14 +275,51 @@ class LossWeights(BaseModel):
         description="'unified': one definition for every model; 'official': the model's own "
         "official_loss (the paper preset's default)",
     )
+    smoothness: SmoothnessTarget = Field(
+        "metric",
+        description="what the smoothness term acts on: 'metric' depth (official), each "
+        "sample's depth over its mean ('mean_normalised') or its inverse depth over the mean "
+        "inverse depth ('mean_normalised_inverse', as Monodepth2)",
+    )
+    per_setting: dict[Literal["indoor", "outdoor"], dict[str, Any]] = Field(
+        default_factory=dict,
+        description="values that replace the ones above for a model of that setting, e.g. "
+        "{outdoor: {w_smoothness: 0.05}}",
+    )
+
+    @model_validator(mode="after")
+    def _check_per_setting(self) -> "LossWeights":
+        for setting, values in self.per_setting.items():
+            if "per_setting" in values:
+                raise ValueError(f"per_setting.{setting} cannot hold per_setting")
+            try:
+                self.for_setting(setting)
+            except ValidationError as exc:
+                lines = "; ".join(
+                    f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors()
+                )
+                raise ValueError(f"per_setting.{setting}: {lines}") from None
+        return self
+
+    def for_setting(self, setting: str | None) -> "LossWeights":
+        """These weights with ``per_setting[setting]`` applied (``self`` when there is none)."""
+        values = self.per_setting.get(setting) if setting is not None else None
+        if not values:
+            return self
+        base = self.model_dump()
+        base.pop("per_setting", None)
+        return LossWeights(**{**base, **values})
 
     @model_serializer(mode="wrap")
     def _omit_default_variant(self, handler):
-        # ``variant`` was added after stage identities existed: a unified config serialises as
-        # before, so its stage keys (which hash this dump) are unchanged.
+        # ``variant``, ``smoothness`` and ``per_setting`` were added after stage identities
+        # existed: at their defaults a config serialises as before, so its stage keys (which hash
+        # this dump) are unchanged.
         data = handler(self)
-        if isinstance(data, dict) and data.get("variant") == "unified":
-            data.pop("variant")
+        if isinstance(data, dict):
+            for key, default in (("variant", "unified"), ("smoothness", "metric"), ("per_setting", {})):
+                if key in data and data[key] == default:
+                    data.pop(key)
         return data
 
 
@@ -348,8 +422,13 @@ def unsupervised_loss(
       sparse depth (:func:`remove_outliers`) when ``outlier_removal``, else ``(z, v)``;
       with ``V.clamp_sparse_depth`` (or ``clamp_sparse_depth``) z' is clamped to
       ``model.max_depth``
-    * ``smoothness = w_smoothness Lsm(d, I_t)``  (:func:`smoothness_loss`)
+    * ``smoothness = w_smoothness Lsm(d', I_t)``  (:func:`smoothness_loss`) with ``d' = d``
+      (``weights.smoothness == "metric"``), or the normalised depth or inverse depth of
+      :func:`smoothness_target`
     * plus every term of ``model.extra_losses(batch', d)`` (a name clash raises ``ValueError``).
+
+    ``weights.per_setting[model.setting]``, when given, first replaces the weights it names
+    (:meth:`LossWeights.for_setting`).
 
     ``pose_source="dataset"`` warps with the batch's given poses ``batch.pose_prev/pose_next``
     instead of the pose network (the pose network then gets no gradient from these terms). The
@@ -362,6 +441,7 @@ def unsupervised_loss(
         the predicted depth ``(N, 1, H, W)`` (metres) so a strategy can reuse it.
     """
     weights = weights if weights is not None else LossWeights()
+    weights = weights.for_setting(getattr(model, "setting", None))
     variant = resolve_loss_variant(model, variant if variant is not None else weights.variant)
     image = batch.image
     image_weight = batch.image_validity
@@ -408,7 +488,8 @@ def unsupervised_loss(
         "structure": weights.w_structure * structure,
         "sparse_depth": weights.w_sparse_depth
         * sparse_depth_loss(depth, target, target_validity),
-        "smoothness": weights.w_smoothness * smoothness_loss(depth, image),
+        "smoothness": weights.w_smoothness
+        * smoothness_loss(smoothness_target(depth, weights.smoothness), image),
     }
     seen = batch
     if pose_source == "network" and (batch.pose_prev is not None or batch.pose_next is not None):

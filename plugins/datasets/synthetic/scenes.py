@@ -686,6 +686,9 @@ class OutdoorStyle:
     speed: Range  # metres per frame
     max_depth: float
     rural: bool = False
+    #: the street ends (a cross street's facades, or a tree line when rural) this many metres
+    #: beyond the trajectory's end: real roads are seldom straight and open beyond ~50 m
+    close: Range | None = None
 
 
 OUTDOOR_STYLES = {
@@ -1159,6 +1162,22 @@ def build_outdoor(
             if abs(x - lane_x) > 2.5:
                 _car(sb, mats, rng, x, zc)
         zc += _u(rng, (6.0, 14.0))
+    if style.close is not None:  # the street ends: a row of facades (tree line) across it
+        zc = length + _u(rng, style.close)
+        x = -120.0
+        while x < 120.0:
+            bw = _u(rng, (6.0, 18.0))
+            if style.rural:
+                h, mat = _u(rng, (6.0, 14.0)), mats["foliage"]()
+                sb.box((x, 0.0, zc + _u(rng, (0.0, 6.0))), (x + bw, h, zc + 12.0), mat,
+                       tint=_tint(rng, 0.15))
+            else:
+                storeys = int(rng.integers(style.storeys[0], style.storeys[1] + 2))
+                fmat, rmat = mats["facade"](), mats["roof"]()
+                h = storeys * sb.materials[fmat]["floor_h"] + _u(rng, (0.3, 1.2))
+                sb.box((x, 0.0, zc + _u(rng, (0.0, 3.0))), (x + bw, h, zc + 12.0),
+                       [fmat, fmat, fmat, rmat, fmat, fmat], tint=_tint(rng))
+            x += bw
     if style.rural or style.look == "waymo":  # far background: forest / hills beyond the road end
         for _ in range(int(rng.integers(3, 7))):
             hx = _u(rng, (-250.0, 250.0))

@@ -22,7 +22,7 @@ edges and a few drop-outs).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -145,7 +145,10 @@ class LidarSpec:
     """A spinning lidar at the camera centre. Elevations in degrees (top > bottom); at twin
     resolution the lines are ``row_px`` pixels apart (at most ``beams`` lines) and returns
     ``col_px`` pixels apart at the image centre. ``power`` > 1 packs the lines towards the top
-    beam (Waymo's beams are denser near the horizon). ``noise``: range noise std (m)."""
+    beam (Waymo's beams are denser near the horizon). ``noise``: range noise std (m).
+    ``gt_row_px``: the line spacing of the sweeps that :func:`accumulated_lidar` accumulates
+    (default ``row_px``): the frame's own scan can be sparser than the accumulated ground truth,
+    as one KITTI scan is sparser than its 11-sweep ground truth."""
 
     top: float
     bottom: float
@@ -156,6 +159,7 @@ class LidarSpec:
     dropout: float = 0.05
     jitter_deg: float = 0.05
     noise: float = 0.0
+    gt_row_px: float | None = None
 
 
 def lidar_pattern(
@@ -240,6 +244,8 @@ def accumulated_lidar(
     """Semi-dense ground truth of accumulated sweeps: lines at random sub-line pitch offsets,
     no points at occlusion edges, the frame's own sweep (``sparse > 0``) included."""
     H, W = depth.shape
+    if spec.gt_row_px is not None:
+        spec = replace(spec, row_px=spec.gt_row_px)
     line_deg = np.rad2deg(spec.row_px / K[1, 1])
     mask = np.zeros((H, W), bool)
     for _ in range(sweeps):
