@@ -122,7 +122,9 @@ def test_a_full_disk_fails_naming_the_bytes_leaves_no_tmp_and_resumes_identicall
     db = str(tmp_path / "r.sqlite")
     with pytest.raises(atomic.InsufficientSpaceError, match=r"stage-3\.pt: not enough free disk "
                                                             r"space: \d+ bytes needed, 0 free"):
-        run_sequence(smoke(), db_url=db, workdir=tmp_path / "w", registry=registry)
+        # stage-end checkpoints only, so the third write is stage 3's
+        run_sequence(smoke(train={"checkpoint_every": None}), db_url=db, workdir=tmp_path / "w",
+                     registry=registry)
     monkeypatch.setattr(atomic.shutil, "disk_usage", real)
     (run,) = ResultStore(db).runs()
     assert run["status"] == "failed"

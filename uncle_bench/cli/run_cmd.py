@@ -15,8 +15,9 @@ from uncle_bench.engine.interrupts import RunInterrupted
 
 __all__ = ["run", "run_overrides"]
 
-#: what a failed run reports as one ``error:`` line (exit code 2)
-RUN_ERRORS = (ConfigError, PluginError, ValueError, OSError, RuntimeError)
+#: what a failed run reports as one ``error:`` line (exit code 2); FloatingPointError: a loss
+#: that is not finite (``NonFiniteLossError`` names the stage, step, batch and terms)
+RUN_ERRORS = (ConfigError, PluginError, ValueError, OSError, RuntimeError, FloatingPointError)
 
 
 def run_overrides(
@@ -78,22 +79,29 @@ def run(
     set_items: List[str] = typer.Option([], "--set", help="override, e.g. train.batch_size=8"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bars"),
     resume: Optional[str] = typer.Option(
-        None, "--resume", help="continue this run id after its last finished stage"
+        None, "--resume",
+        help="RUN_ID: continue that run from its last checkpoint (stage-end or mid-stage), with "
+        "its stored configuration. Or, with the run options, what to do when the database "
+        "already holds a run of this configuration: missing = continue it if unfinished, keep it "
+        "if complete; always = compute a new run (the default); never = refuse",
     ),
 ) -> None:
     """Train a model through a sequence and evaluate after every stage."""
-    from uncle_bench.engine.runner import resume_run, run_sequence
+    from uncle_bench.engine.runner import RESUME_MODES, resume_run, run_sequence
 
     overrides = run_overrides(model, strategy, sequence, seed, device)
-    if resume and (overrides or config or preset or set_items):
-        fail("--resume takes the run's stored configuration; drop the other run options")
+    mode = resume if resume in RESUME_MODES else None
+    if resume and mode is None and (overrides or config or preset or set_items):
+        fail(f"--resume {resume}: a run id takes the run's stored configuration; drop the other "
+             f"run options (or pass --resume {'|'.join(RESUME_MODES)} with them)")
     progress = _progress(quiet)
     try:
-        if resume:
+        if resume and mode is None:
             result = resume_run(resume, db_url=db, workdir=workdir, progress=progress, echo=typer.echo)
         else:
             cfg = build_config(preset=preset, config_file=config, overrides=overrides, set_items=set_items)
-            result = run_sequence(cfg, db_url=db, workdir=workdir, progress=progress, echo=typer.echo)
+            result = run_sequence(cfg, db_url=db, workdir=workdir, progress=progress, echo=typer.echo,
+                                  resume=mode or "always")
     except RunInterrupted as exc:
         _interrupted(exc, db, workdir)
     except RUN_ERRORS as exc:
@@ -104,7 +112,9 @@ def run(
 def _interrupted(exc: "RunInterrupted", db: str, workdir: Path) -> None:
     run_id = getattr(exc, "run_id", None) or "RUN_ID"
     typer.echo(
-        f"\nrun {run_id} {exc}: finished stages are kept, the run is marked 'interrupted'.\n"
+        f"\nrun {run_id} {exc}: finished stages are kept, and the current stage's steps in a "
+        "mid-stage checkpoint (unless train.checkpoint_every is null); the run is marked "
+        "'interrupted'.\n"
         f"resume with: uncle-bench run --resume {run_id} --db {db} --workdir {workdir}",
         err=True,
     )

@@ -34,7 +34,25 @@ def ensure_free_space(path: str | os.PathLike, nbytes: int) -> None:
         )
 
 
+def _fsync_folder(folder: Path) -> None:
+    """Make a rename in ``folder`` durable (POSIX: fsync the directory); a file system or OS
+    that cannot open a directory skips it (the rename itself is still atomic)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
 def _atomic_replace(path: str | os.PathLike, write) -> None:
+    """Write through ``write(fh)`` to a temporary file in ``path``'s folder, fsync it, rename it
+    over ``path`` and fsync the folder: a reader sees the old file or the whole new one, also
+    after a crash or a killed process; a failed write removes the temporary file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -44,6 +62,7 @@ def _atomic_replace(path: str | os.PathLike, write) -> None:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+        _fsync_folder(path.parent)
     except OSError as exc:
         if os.path.exists(tmp):
             os.unlink(tmp)

@@ -7,7 +7,18 @@ Two kinds of file, each a ``torch.save`` dict written atomically (:mod:`uncle_be
 * **stage checkpoint** (``runs/RUN_ID/stage-K.pt``, written by the runner after stage K): the whole
   resumable run state after that stage, ``{"format": "uncle-bench-stage", "format_version",
   "stage", "stage_key", "model_name", "setting", "model", "optimizer", "strategy", "rng",
-  "stream", "config", "loss_history"}``. ``model`` is the model's ``state_dict``.
+  "stream", "config", "loss_history", "step", "in_stage"}``. ``model`` is the model's
+  ``state_dict``; ``step`` and ``in_stage`` are ``None``.
+* **mid-stage checkpoint** (``runs/RUN_ID/stage-K.partial.pt``, every ``train.checkpoint_every``
+  steps inside stage K, removed once the stage's rows are written): the same dict in the middle
+  of stage K: ``stage`` is K (in progress), ``step`` the optimizer steps done, ``stream`` the
+  batch stream's position, ``strategy`` the strategy's state with its in-stage part, ``rng`` the
+  global RNG states after that step, ``loss_history`` the read-outs so far, and ``in_stage`` the
+  training loop's own state (``{"steps", "running", "since", "warned"}``: the stage's step count,
+  the loss sums of the unfinished log interval as tensors, their step count, whether the collapse
+  warning was given).
+
+Format version 2 added ``step`` and ``in_stage``; a version-1 file reads as a stage-end checkpoint.
 
 :func:`read_model_file` reads the weights out of either, so ``predict`` and
 ``model.checkpoint`` accept both.
@@ -41,7 +52,7 @@ __all__ = [
 ]
 
 STAGE_FORMAT = "uncle-bench-stage"
-STAGE_FORMAT_VERSION = 1
+STAGE_FORMAT_VERSION = 2
 
 
 class CheckpointError(ValueError):
@@ -179,7 +190,8 @@ def peek_setting(path: str | os.PathLike) -> str | None:
 
 @dataclass
 class StageCheckpoint:
-    """The resumable state of a run after stage ``stage`` (see the module docstring)."""
+    """The resumable state of a run after stage ``stage``, or inside it after ``step`` optimizer
+    steps (a mid-stage checkpoint: ``step`` and ``in_stage`` set; see the module docstring)."""
 
     stage: int
     stage_key: str
@@ -192,6 +204,14 @@ class StageCheckpoint:
     stream: Mapping[str, Any] = field(default_factory=dict)
     config: Mapping[str, Any] = field(default_factory=dict)
     loss_history: list = field(default_factory=list)
+    #: optimizer steps done in ``stage`` (mid-stage checkpoints only)
+    step: int | None = None
+    #: the training loop's state inside the stage (mid-stage checkpoints only)
+    in_stage: Mapping[str, Any] | None = None
+
+    @property
+    def mid_stage(self) -> bool:
+        return self.step is not None
 
     def to_payload(self) -> dict[str, Any]:
         return {
@@ -208,6 +228,8 @@ class StageCheckpoint:
             "stream": dict(self.stream),
             "config": dict(self.config),
             "loss_history": list(self.loss_history),
+            "step": self.step,
+            "in_stage": None if self.in_stage is None else dict(self.in_stage),
         }
 
 
@@ -231,6 +253,9 @@ def load_stage_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") ->
     missing = [k for k in _REQUIRED if k not in payload]
     if missing:
         raise CheckpointError(f"{path}: not a stage checkpoint (no {missing[0]!r} key)")
+    if payload.get("step") is not None and not isinstance(payload.get("in_stage"), Mapping):
+        raise CheckpointError(f"{path}: mid-stage checkpoint (step {payload['step']}) without "
+                              "its 'in_stage' training-loop state")
     version = payload.get("format_version", STAGE_FORMAT_VERSION)
     if version > STAGE_FORMAT_VERSION:
         raise CheckpointError(
@@ -249,4 +274,6 @@ def load_stage_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") ->
         stream=payload.get("stream", {}),
         config=payload.get("config", {}),
         loss_history=payload.get("loss_history", []),
+        step=None if payload.get("step") is None else int(payload["step"]),
+        in_stage=payload.get("in_stage"),
     )

@@ -57,9 +57,11 @@ def set_rng_state(state: dict) -> None:
         python = (python[0], tuple(python[1]), python[2])
     random.setstate(python)
     _set_numpy_state(state["numpy"])
-    torch.set_rng_state(state["torch"])
+    # a checkpoint loaded with map_location="cuda" holds the states on the GPU; torch wants
+    # CPU byte tensors
+    torch.set_rng_state(state["torch"].cpu())
     if state.get("cuda") and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
+        torch.cuda.set_rng_state_all([s.cpu() for s in state["cuda"]])
 
 
 def seeded_generator(seed: int, *parts: object, device: str | torch.device = "cpu") -> torch.Generator:

@@ -98,6 +98,13 @@ class TrainConfig(_Strict):
         description="relative poses from the model's pose network, or given by the dataset",
     )
     log_every: int = Field(default=10, ge=1, description="steps between loss read-outs")
+    checkpoint_every: int | None = Field(
+        default=5000, ge=1,
+        description="optimizer steps between mid-stage checkpoints (runs/RUN_ID/stage-K.partial.pt), "
+        "from which a killed run resumes inside the stage; null: only the stage-end checkpoints. "
+        "Default 5000, the official scripts' n_step_per_checkpoint. Not part of a result's "
+        "identity (results do not depend on it)",
+    )
 
     @field_validator("schedule")
     @classmethod
@@ -157,6 +164,7 @@ class RunConfig(_Strict):
         data = self.model_dump(mode="json")
         data.pop("device", None)
         data.pop("num_threads", None)
+        data["train"].pop("checkpoint_every", None)  # where a resume may start, not the result
         return data
 
     def hash(self) -> str:
@@ -193,6 +201,7 @@ PRESETS: dict[str, dict[str, Any]] = {
             "batch_size": 8,
             "crop": "none",
             "log_every": 20,
+            "checkpoint_every": 100,
             "pose": "dataset",
         },
         "loss": {"w_smoothness": 0.1},
@@ -205,6 +214,7 @@ PRESETS: dict[str, dict[str, Any]] = {
             "batch_size": 4,
             "crop": "none",
             "log_every": 2,
+            "checkpoint_every": 2,
             "pose": "dataset",
         },
         "loss": {"w_smoothness": 0.1},

@@ -7,6 +7,8 @@ Phases, in order (each a small function below; :class:`RunHooks` fires an event 
     evaluate 0       the untrained model on every dataset (``eval.untrained``): the reference
                      for "did this stage learn"
     for stage k:     before_stage -> steps -> after_stage -> save -> evaluate -> write
+                     (every ``train.checkpoint_every`` steps a mid-stage checkpoint
+                     ``stage-K.partial.pt``, removed after the write)
     finish           the run's status and wall time
 
 Stage k >= 1 trains on D_k from stage k-1's final weights and optimizer state (as the official
@@ -16,13 +18,20 @@ one transaction. :class:`RunState` holds everything a resume needs (model, optim
 RNG, the batch stream's position) and its ``state_dict()`` is what a stage checkpoint stores
 (:mod:`uncle_bench.core.checkpoint`). Each stage has an identity hash
 (:mod:`uncle_bench.engine.identity`).
+
+A resumed run (``resume_run``, or ``run_sequence(resume="missing")`` for a run started again
+with the same configuration) restores the last stage-end checkpoint; when the next stage has a
+mid-stage checkpoint of its stage key, that stage runs ``before_stage`` as usual (on the model of
+stage k-1), then takes the checkpoint's model, optimizer, strategy, stream position, step and
+RNG states and continues at that step, to the same numbers as an uninterrupted run.
 """
 
 from __future__ import annotations
 
+import functools
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -59,7 +68,7 @@ from uncle_bench.engine.build import (
 from uncle_bench.engine.config import RunConfig, stable_hash
 from uncle_bench.engine.identity import stage_key, untrained_key
 from uncle_bench.engine.lease import Lease
-from uncle_bench.engine.optim import adam, lr_at_step, make_optimizer
+from uncle_bench.engine.optim import adam, lr_at_step, make_optimizer, total_steps
 from uncle_bench.engine.stream import BatchStream, make_batch, resolve_crop
 from uncle_bench.engine.training import StageLog, train_stage
 from uncle_bench.evaluation.cl_metrics import summarize
@@ -73,8 +82,11 @@ __all__ = [
     "RunResult",
     "RunHooks",
     "RunState",
+    "RESUME_MODES",
+    "RunExistsError",
     "run_sequence",
     "resume_run",
+    "same_runs",
     "setup",
     "evaluate_untrained",
     "run_stage",
@@ -276,6 +288,15 @@ def _open_run(run: RunState, resume_id: str | None) -> None:
         )
     else:
         run.run_id = resume_id
+        stored = (store.run(resume_id) or {}).get("data_fingerprints")
+        now = {a.name: stable_hash(a.fingerprint()) for a in run.adapters}
+        if stored and stored != now:
+            changed = sorted(n for n in now if stored.get(n) != now[n])
+            raise ValueError(
+                f"run {resume_id}: the content of dataset {', '.join(changed)} changed since the "
+                "run started (its data fingerprint differs); the finished stages were computed "
+                "on the old data, so the run cannot be continued: start a new run"
+            )
         run.done_stages = {s["stage"]: s for s in store.stages(resume_id)}
         trained = sorted(k for k in run.done_stages if k >= 1)
         if trained and trained != list(range(1, trained[-1] + 1)):
@@ -291,6 +312,8 @@ def _restore(run: RunState) -> None:
     for tmp in run.run_dir.glob(".stage-*.pt.*.tmp"):
         tmp.unlink(missing_ok=True)
     trained = sorted(k for k in run.done_stages if k >= 1)
+    for k in trained:  # killed after the stage's rows were written, before its partial was removed
+        _partial_path(run, k).unlink(missing_ok=True)
     if not trained:
         return
     last = trained[-1]
@@ -412,8 +435,52 @@ def _save(run: RunState, k: int, log: StageLog) -> Path:
     return path
 
 
+def _partial_path(run: RunState, k: int) -> Path:
+    """Where stage ``k``'s mid-stage checkpoint is while the stage runs."""
+    return run.run_dir / f"stage-{k}.partial.pt"
+
+
+def _save_partial(run: RunState, k: int, key: str, step: int, in_stage: dict,
+                  loss_history: list) -> None:
+    """The mid-stage checkpoint of stage ``k`` after ``step`` steps (``train_stage`` calls it
+    every ``train.checkpoint_every`` steps): the run's state as a stage checkpoint of the stage in
+    progress, with the loop's own state; written atomically over the previous one."""
+    _check_lease(run)  # a process that lost its lease writes nothing
+    state = replace(run.state_dict(loss_history), stage=k, stage_key=key, step=step,
+                    in_stage=in_stage)
+    save_stage_checkpoint(state, _partial_path(run, k))
+
+
+def _load_partial(run: RunState, k: int, key: str) -> tuple[StageCheckpoint, Path] | None:
+    """Stage ``k``'s mid-stage checkpoint, when there is one of this stage (its stage key); one
+    of another stage key (it cannot be continued) is removed, an unreadable one is an error."""
+    path = _partial_path(run, k)
+    if not path.is_file():
+        return None
+    state = load_stage_checkpoint(path, map_location=run.device)
+    if not state.mid_stage or state.stage != k or state.stage_key != key:
+        run.echo(f"stage {k}: ignoring {path} (a checkpoint of another stage or stage key); "
+                 "the stage starts at step 0")
+        path.unlink(missing_ok=True)
+        return None
+    return state, path
+
+
+def _resume_inside(run: RunState, ctx: StageContext, state: StageCheckpoint) -> None:
+    """Put a mid-stage checkpoint's state into ``run``: after ``before_stage`` (which saw the
+    model of stage k-1, as in an uninterrupted run), the model, optimizer, strategy (with its
+    in-stage part), batch-stream position, step and RNG states of the checkpoint."""
+    run.model.load_state_dict(state.model)
+    run.optimizer.load_state_dict(state.optimizer)
+    run.strategy.load_state_dict(state.strategy)
+    run.stream.load_state_dict(state.stream)
+    ctx.step = int(state.step)
+    set_rng_state(state.rng)
+
+
 def run_stage(run: RunState, k: int) -> None:
-    """Train stage ``k`` and evaluate it: before_stage, steps, after_stage, save, evaluate, write."""
+    """Train stage ``k`` and evaluate it: before_stage, steps, after_stage, save, evaluate, write.
+    The steps continue from stage ``k``'s mid-stage checkpoint when there is one."""
     t0 = time.perf_counter()
     adapter, config = run.adapters[k - 1], run.config
     key = stage_key(run.stage_key, config, adapter, k)
@@ -427,8 +494,18 @@ def run_stage(run: RunState, k: int) -> None:
     if cached is not None:
         log = stage_cache.restore(run, ctx, cached)
     else:
+        start, in_stage, history = 0, None, None
+        partial = _load_partial(run, k, key)
+        if partial is not None:
+            state, path = partial
+            _resume_inside(run, ctx, state)
+            start, in_stage, history = ctx.step, state.in_stage, state.loss_history
+            n_steps = total_steps(config.train, run.stream.steps_per_epoch)
+            run.echo(f"stage {k}: resuming at step {start} of {n_steps} from {path}")
         log = train_stage(run.model, run.strategy, ctx, run.stream, run.optimizer, config.train,
-                          run.progress, should_stop=interrupts.check)
+                          run.progress, start, interrupts.check, in_stage=in_stage,
+                          loss_history=history,
+                          on_checkpoint=functools.partial(_save_partial, run, k, key))
         stage_cache.store(run, k, log)
     run.strategy.after_stage(ctx)
     run.stage, run.stage_key = k, key
@@ -441,6 +518,7 @@ def run_stage(run: RunState, k: int) -> None:
                           checkpoint=checkpoint.relative_to(run.workdir).as_posix(),
                           lease_owner=run.lease.owner if run.lease else None,
                           losses=log.loss_history)
+    _partial_path(run, k).unlink(missing_ok=True)
     run.stage_keys.append(key)
     run.hooks.after_evaluate(run, k, rows)
     mae = {r.eval_dataset: r.value for r in rows if r.metric == "mae"}
@@ -514,11 +592,84 @@ def execute(run: RunState) -> RunResult:
     return finish(run, "complete")
 
 
+#: what ``run_sequence(resume=...)`` (``uncle-bench run --resume MODE``) does when the database
+#: already holds a run of the configuration's identity: ``missing`` computes only what is missing
+#: (a complete run is kept as it is, an unfinished one is continued), ``always`` computes a new
+#: run beside it (the default), ``never`` refuses (:class:`RunExistsError`)
+RESUME_MODES = ("missing", "always", "never")
+
+
+class RunExistsError(ValueError):
+    """``resume="never"``: the database already holds a run of this configuration."""
+
+
+def same_runs(store: ResultStore, config: RunConfig) -> list[dict]:
+    """The runs in ``store`` with ``config``'s identity, newest first: the same config hash
+    (model, strategy, sequence, seed, data, training, loss, evaluation), torch thread count, and
+    harness, torch and protocol versions (results depend on each)."""
+    threads, digest = config.num_threads or torch.get_num_threads(), config.hash()
+
+    def same(r: dict) -> bool:
+        return (r["config_hash"] == digest and r["harness_version"] == uncle_bench.__version__
+                and r["torch_version"] == torch.__version__
+                # runs written before these were recorded
+                and r.get("num_threads") in (None, threads)
+                and r.get("protocol_version") in (None, PROTOCOL_VERSION))
+
+    return [r for r in reversed(store.runs()) if same(r)]
+
+
+def _existing_run(config: RunConfig, db_url: str, resume: str,
+                  echo: Callable[[str], None]) -> str | None:
+    """For ``resume`` ``missing``/``never``: the run of this configuration to continue
+    (``missing``; a complete one first, else the newest unfinished one), or ``None`` to start a
+    new run; raises :class:`RunExistsError` for ``never``."""
+    store = ResultStore(db_url)
+    try:
+        matches = same_runs(store, config)
+        near = [r for r in store.runs() if r["config_hash"] == config.hash() and r not in matches]
+    finally:
+        store.close()
+    if not matches:
+        for r in near:
+            echo(f"run {r['id']} has this configuration but another thread count or harness, torch "
+                 f"or protocol version ({r['num_threads']} threads, uncle-bench "
+                 f"{r['harness_version']}, torch {r['torch_version']}); its results are not this "
+                 "run's")
+        return None
+    complete = [r for r in matches if r["status"] == "complete"]
+    chosen = (complete or matches)[0]
+    if resume == "never":
+        raise RunExistsError(
+            f"--resume never: {db_url} already holds run {chosen['id']} ({chosen['status']}) of "
+            f"this configuration ({config.model.name} / {config.strategy.name} on "
+            f"{config.sequence}, seed {config.seed}, config hash {config.hash()[:12]}); "
+            "--resume missing continues it (or keeps it when it is complete), --resume always "
+            "computes another run beside it"
+        )
+    if chosen["status"] != "complete":
+        echo(f"run {chosen['id']} ({chosen['status']}) has this configuration: continuing it")
+    return chosen["id"]
+
+
 def run_sequence(config: RunConfig, *, db_url: str, workdir: str | Path,
                  registry: Registries | None = None, progress: Callable | None = None,
                  echo: Callable[[str], None] | None = None,
-                 hooks: RunHooks | None = None) -> RunResult:
-    """Train and evaluate ``config`` end to end; every finished stage is in the database."""
+                 hooks: RunHooks | None = None, resume: str = "always") -> RunResult:
+    """Train and evaluate ``config`` end to end; every finished stage is in the database.
+
+    ``resume`` (:data:`RESUME_MODES`) says what happens when the database already holds a run of
+    this configuration's identity (:func:`same_runs`): ``"always"`` computes a new run beside it;
+    ``"missing"`` returns a complete one as it is and continues an unfinished one (failed,
+    interrupted or killed: :func:`resume_run`, from its last stage-end or mid-stage checkpoint,
+    under its run id); ``"never"`` raises :class:`RunExistsError`."""
+    if resume not in RESUME_MODES:
+        raise ValueError(f"resume must be one of {', '.join(RESUME_MODES)}, got {resume!r}")
+    if resume != "always":
+        existing = _existing_run(config, db_url, resume, echo or (lambda _m: None))
+        if existing is not None:
+            return resume_run(existing, db_url=db_url, workdir=workdir, registry=registry,
+                              progress=progress, echo=echo, hooks=hooks)
     run = setup(config, db_url=db_url, workdir=workdir, registry=registry, progress=progress,
                 echo=echo, hooks=hooks)
     return execute(run)

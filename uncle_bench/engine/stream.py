@@ -112,19 +112,31 @@ class BatchStream:
         ]
 
     def state_dict(self) -> dict[str, int]:
-        """The stream's position: ``{"stage", "position"}`` (batches yielded this stage). The
-        batches themselves follow from the seed, so the position is all a resume needs."""
-        return {"stage": self.stage, "position": self.position}
+        """The stream's position: ``{"stage", "position"}`` (batches yielded this stage), with
+        what the batches follow from (``seed``, ``batch_size``, ``num_train``): the batches are a
+        function of those, so the position is all a resume needs."""
+        return {"stage": self.stage, "position": self.position, "seed": self.seed,
+                "batch_size": self.batch_size, "num_train": self.adapter.num_train()}
 
     def load_state_dict(self, state: dict[str, int]) -> None:
-        """Continue after ``state["position"]`` batches of the same stage."""
-        if int(state.get("stage", self.stage)) != self.stage:
-            raise ValueError(
-                f"batch stream state is for stage {state.get('stage')}, this stream is stage "
-                f"{self.stage}"
-            )
+        """Continue after ``state["position"]`` batches of the same stage. A state of another
+        stage, seed, batch size or training-set size is refused (its batches are not this
+        stream's)."""
+        mine = {"stage": self.stage, "seed": self.seed, "batch_size": self.batch_size,
+                "num_train": self.adapter.num_train()}
+        for name, value in mine.items():
+            if name in state and int(state[name]) != value:
+                raise ValueError(
+                    f"batch stream state is for {name} {state[name]}, this stream of dataset "
+                    f"{self.adapter.name!r} (stage {self.stage}) has {name} {value}"
+                )
         self.position = int(state["position"])
         self.epoch = self.position // self.steps_per_epoch
+
+    def items_at(self, position: int) -> list[int]:
+        """The sample indices of the stream's batch number ``position`` (0-based) of the stage."""
+        epoch, index = divmod(position, self.steps_per_epoch)
+        return [i for i, _x, _y in self._epoch_plan(epoch)[index]]
 
     def __iter__(self) -> Iterator[Batch]:
         split = _CroppedSplit(self.adapter, self.crop)

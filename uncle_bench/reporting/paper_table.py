@@ -101,6 +101,17 @@ TIDY_COLUMNS = [
 #: cell; device and threads are not results' inputs or are in the setup; data is in the setup
 #: through the datasets' content fingerprints)
 _NOT_CONFIG_IDENTITY = ("seed", "device", "num_threads", "data")
+#: nested keys that are not either: where a resumed run may start inside a stage
+_NOT_CONFIG_IDENTITY_NESTED = (("train", "checkpoint_every"),)
+
+
+def _identity_part(config: Mapping[str, Any]) -> dict[str, Any]:
+    """``config`` without the keys that are not part of a result's identity."""
+    out = {k: v for k, v in config.items() if k not in _NOT_CONFIG_IDENTITY}
+    for section, key in _NOT_CONFIG_IDENTITY_NESTED:
+        if isinstance(out.get(section), Mapping) and key in out[section]:
+            out[section] = {k: v for k, v in out[section].items() if k != key}
+    return out
 
 
 class TableError(ValueError):
@@ -117,7 +128,7 @@ def config_digest(config: Mapping[str, Any] | None) -> str | None:
     (the data is identified by the run's fingerprints); ``None`` when no config is stored."""
     if not config:
         return None
-    return _digest({k: v for k, v in config.items() if k not in _NOT_CONFIG_IDENTITY})
+    return _digest(_identity_part(config))
 
 
 @dataclass(frozen=True)
@@ -314,8 +325,7 @@ def _variant_labels(configs: dict[str | None, Mapping[str, Any] | None]) -> dict
     (``key=default`` where a config does not set the key)."""
     if len(configs) < 2:
         return {digest: "" for digest in configs}
-    flat = {d: _flatten({k: v for k, v in (c or {}).items() if k not in _NOT_CONFIG_IDENTITY})
-            for d, c in configs.items()}
+    flat = {d: _flatten(_identity_part(c or {})) for d, c in configs.items()}
     keys = sorted({k for f in flat.values() for k in f})
     differing = [k for k in keys if len({json.dumps(f.get(k), sort_keys=True, default=str)
                                          for f in flat.values()}) > 1]
