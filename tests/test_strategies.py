@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import math
+import shutil
 import warnings
 
 import numpy as np
@@ -759,7 +760,8 @@ def test_paper_models_with_each_strategy_run_and_resume(tmp_path, monkeypatch, m
     db = str(tmp_path / "r.sqlite")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # untrained ScaffNet prior, vmap fallback
-        reference = run_sequence(config, db_url=str(tmp_path / "ref.sqlite"), workdir=tmp_path / "w", registry=registry)
+        reference = run_sequence(config, db_url=str(tmp_path / "ref.sqlite"), workdir=tmp_path / "ref", registry=registry)
+        shutil.rmtree(tmp_path / "ref")  # its stage checkpoints (up to 3 x 170 MB) are not needed
         with crash_in_stage(monkeypatch, 3), pytest.raises(RuntimeError, match="simulated crash"):
             run_sequence(config, db_url=db, workdir=tmp_path / "w", registry=registry)
         resumed = resume_run(ResultStore(db).runs()[0]["id"], db_url=db, workdir=tmp_path / "w", registry=registry)
