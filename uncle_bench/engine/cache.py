@@ -145,7 +145,8 @@ def run_training_keys(run: "RunState") -> list[str]:
     config = run.config
     factory = run.registry.model(config.model.name)
     module = getattr(factory, "__module__", None) or type(factory).__module__  # a partial has none
-    code = ["uncle_bench", module, *(type(a).__module__ for a in run.adapters)]
+    # a dataset seen through its validation view (engine/validation.py): the dataset's own code
+    code = ["uncle_bench", module, *(type(getattr(a, "inner", a)).__module__ for a in run.adapters)]
     environment = environment_identity(config, device=_device_name(run.device), code=code,
                                        num_threads=torch.get_num_threads())
     keys, previous = [], untrained_training_key(config, environment)

@@ -17,7 +17,15 @@ from pathlib import Path
 from typing import Any, Literal, Mapping
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_serializer,
+    model_validator,
+)
 
 from uncle_bench.core.options import validation_lines
 from uncle_bench.ops.losses import LossWeights
@@ -138,6 +146,32 @@ class EvalConfig(_Strict):
     batch_size: int = Field(default=1, ge=1)
     max_images: int | None = Field(default=None, ge=1)
     untrained: bool = Field(default=True, description="also evaluate before stage 1 (stage 0)")
+    validation: float = Field(
+        default=0, ge=0,
+        description="training samples of every dataset held out as its validation split "
+        "(uncle_bench/engine/validation.py): a count (1, 2, ...) or a fraction in (0, 1) of "
+        "num_train; removed from training and scored after every stage as rows of split 'val'. "
+        "0 (default): none",
+    )
+
+    @field_validator("validation")
+    @classmethod
+    def _count_or_fraction(cls, value: float) -> float:
+        if value >= 1 and value != int(value):
+            raise ValueError(f"expected a count (1, 2, ...) or a fraction in (0, 1), got {value}")
+        return value
+
+    @model_serializer(mode="wrap")
+    def _omit_default_validation(self, handler):
+        # ``validation`` was added after config hashes and stage keys existed: off, a config
+        # serialises as before, so its hash and stage keys are unchanged
+        data = handler(self)
+        if isinstance(data, dict) and "validation" in data:
+            if data["validation"] == 0:
+                data.pop("validation")
+            elif data["validation"] >= 1:
+                data["validation"] = int(data["validation"])  # 4 and 4.0: one hash
+        return data
 
 
 class RunConfig(_Strict):

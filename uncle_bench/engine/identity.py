@@ -1,7 +1,8 @@
 """Stage identity: the hash of everything a stage's result depends on.
 
 ``stage_key`` chains: the previous stage's key plus this stage's model, strategy, training and
-loss settings, the seed and the dataset's fingerprint. Equal keys mean equal results (on one
+loss settings, the seed and the dataset's fingerprint (and ``eval.validation`` when it holds
+training samples out). Equal keys mean equal results (on one
 torch build and thread count), so a key can name a cached stage.
 
 ``training_key`` is the key of the shared-stage cache: the same chain, but with the strategy only
@@ -28,6 +29,13 @@ __all__ = ["stage_key", "untrained_key", "training_key", "untrained_training_key
            "environment_identity", "source_fingerprint", "torch_build"]
 
 
+def _held_out(config: RunConfig) -> dict[str, Any]:
+    """``{"validation": v}`` when ``eval.validation`` holds training samples out (it changes the
+    training data), else nothing, so keys without validation are those of before the field."""
+    value = config.identity()["eval"].get("validation")
+    return {"validation": value} if value else {}
+
+
 def stage_key(previous: str, config: RunConfig, adapter: DatasetAdapter, stage: int) -> str:
     ident = config.identity()
     return stable_hash(
@@ -40,6 +48,7 @@ def stage_key(previous: str, config: RunConfig, adapter: DatasetAdapter, stage: 
             "loss": ident["loss"],
             "seed": config.seed,
             "dataset": adapter.fingerprint(),
+            **_held_out(config),
         }
     )
 
@@ -133,7 +142,8 @@ def training_key(previous: str, config: RunConfig, dataset_fingerprint: Any, sta
                  strategy: CLStrategy) -> str:
     """The key of stage ``stage``'s training: the previous stage's training key (the chain from
     :func:`untrained_training_key`: model, environment, the earlier datasets and strategies),
-    the training and loss settings, the seed, this dataset's fingerprint, and the strategy (its
+    the training and loss settings, the seed, this dataset's fingerprint, the validation samples
+    held out of the training data (``eval.validation``, only when it is not 0), and the strategy (its
     name, resolved params and code) only when ``strategy.changes_training(stage)``. Once
     the strategy enters a key, every later key of the chain depends on it through ``previous``.
 
@@ -152,4 +162,5 @@ def training_key(previous: str, config: RunConfig, dataset_fingerprint: Any, sta
         "strategy": {"name": config.strategy.name,
                      "params": strategy.params.model_dump(mode="json"),
                      "code": source_fingerprint(type(strategy).__module__)} if changes else None,
+        **_held_out(config),
     })

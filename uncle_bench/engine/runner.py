@@ -71,6 +71,7 @@ from uncle_bench.engine.lease import Lease
 from uncle_bench.engine.optim import adam, lr_at_step, make_optimizer, total_steps
 from uncle_bench.engine.stream import BatchStream, make_batch, resolve_crop
 from uncle_bench.engine.training import StageLog, train_stage
+from uncle_bench.engine.validation import HeldOut, with_validation
 from uncle_bench.evaluation.cl_metrics import summarize
 from uncle_bench.evaluation.errors import evaluate
 from uncle_bench.evaluation.specs import METRICS, PROTOCOL_VERSION, UNITS
@@ -92,6 +93,7 @@ __all__ = [
     "run_stage",
     "finish",
     "evaluate_all",
+    "evaluate_validation",
     "result_matrices",
 ]
 
@@ -205,7 +207,7 @@ def _configure_torch(config: RunConfig) -> torch.device:
 def _build(config: RunConfig, registry: Registries, device: torch.device, workdir, echo,
            progress, hooks) -> RunState:
     """Model and strategy first: a bad option fails before any dataset is prepared (rendered)."""
-    adapters = build_adapters(config, registry)
+    adapters = with_validation(build_adapters(config, registry), config.eval.validation)
     torch.manual_seed(derive_seed(config.seed, "model-init"))
     model = build_model(config, registry, adapters[0].setting).to(device)
     if config.model.checkpoint:
@@ -381,14 +383,33 @@ def evaluate_all(run: RunState) -> list[ResultRow]:
     return rows
 
 
+def evaluate_validation(run: RunState) -> list[ResultRow]:
+    """The current model on every dataset's validation split (``eval.validation``; none when it
+    is 0): the same rows as :func:`evaluate_all`, of split ``'val'``, scored on the training
+    samples held out of the run (:mod:`uncle_bench.engine.validation`)."""
+    rows = []
+    for j, adapter in enumerate(run.adapters, start=1):
+        if not isinstance(adapter, HeldOut):
+            continue
+        scores = evaluate(run.model, adapter.validation_split(), device=run.device,
+                          batch_size=run.config.eval.batch_size)
+        for metric in METRICS:
+            rows.append(ResultRow(eval_dataset=adapter.name, eval_index=j, metric=metric,
+                                  value=float(scores[metric]), unit=UNITS[metric],
+                                  num_images=int(scores["num_images"]), split="val"))
+    return rows
+
+
 def evaluate_untrained(run: RunState) -> None:
     """Phase ``evaluate 0``: the untrained model, once, before stage 1 (``eval.untrained``)."""
     if not run.config.eval.untrained or 0 in run.done_stages or run.stage > 0:
         return
     t0 = time.perf_counter()
     rows = evaluate_all(run)
+    validation = evaluate_validation(run)
     _check_lease(run)
-    run.store.write_stage(run.run_id, 0, None, rows, stage_key=untrained_key(run.config), steps=0,
+    run.store.write_stage(run.run_id, 0, None, rows + validation,
+                          stage_key=untrained_key(run.config), steps=0,
                           wall_time_s=time.perf_counter() - t0,
                           lease_owner=run.lease.owner if run.lease else None)
     run.hooks.after_evaluate(run, 0, rows)
@@ -512,8 +533,10 @@ def run_stage(run: RunState, k: int) -> None:
     run.hooks.after_stage(run, k, log)
     checkpoint = _save(run, k, log)
     rows = evaluate_all(run)
+    validation = evaluate_validation(run)
     _check_lease(run)
-    run.store.write_stage(run.run_id, k, adapter.name, rows, stage_key=key, steps=log.steps,
+    run.store.write_stage(run.run_id, k, adapter.name, rows + validation, stage_key=key,
+                          steps=log.steps,
                           wall_time_s=time.perf_counter() - t0,
                           checkpoint=checkpoint.relative_to(run.workdir).as_posix(),
                           lease_owner=run.lease.owner if run.lease else None,

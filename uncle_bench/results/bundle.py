@@ -636,7 +636,7 @@ def bundle_runs(store: ResultStore, run_ids: Iterable[str]) -> list[dict[str, An
 
 def _num_images(store: ResultStore, run_id: str) -> dict[tuple[int, str, str], int]:
     with Session(store.engine) as session:
-        stmt = select(Result).where(Result.run_id == run_id)
+        stmt = select(Result).where(Result.run_id == run_id).where(Result.split == "eval")
         return {(r.stage, r.eval_dataset, r.metric): int(r.num_images)
                 for r in session.scalars(stmt)}
 

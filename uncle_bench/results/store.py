@@ -7,8 +7,11 @@ with the package, from the first released schema on; :data:`SCHEMA_REVISION` is 
   their versions, the resolved config and its hash, seed, torch version, device, wall time).
 * ``stages``: one row per finished stage (its identity hash, steps, wall time, checkpoint).
 * ``losses``: the logged loss terms of every stage (what ``train.log_every`` read out).
-* ``results``: one row per a_j^k and metric. Unique on ``(run_id, stage, eval_dataset, metric)``:
-  nothing is written twice. Stage 0 rows are the untrained model.
+* ``results``: one row per a_j^k, metric and split. Unique on ``(run_id, stage, eval_dataset,
+  metric, split)``: nothing is written twice. Stage 0 rows are the untrained model. ``split`` is
+  ``eval`` (the evaluation split; rows before revision 0004 are all ``eval``) or ``val`` (the
+  training samples ``eval.validation`` held out); :meth:`ResultStore.long_rows` reads ``eval``
+  unless asked.
 
 :class:`ResultStore` is the single writer: every stage's rows and its ``stages`` row go in one
 transaction, so a crash leaves whole stages or nothing.
@@ -136,7 +139,7 @@ class LossRow(Base):
 class Result(Base):
     __tablename__ = "results"
     __table_args__ = (
-        UniqueConstraint("run_id", "stage", "eval_dataset", "metric", name="uq_result"),
+        UniqueConstraint("run_id", "stage", "eval_dataset", "metric", "split", name="uq_result"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
@@ -149,6 +152,13 @@ class Result(Base):
     value: Mapped[float] = mapped_column(Float)
     unit: Mapped[str] = mapped_column(String(16))
     num_images: Mapped[int] = mapped_column(Integer)
+    #: ``eval``: the dataset's evaluation split (every table, bundle and site reads these);
+    #: ``val``: the training samples held out by ``eval.validation`` (hyper-parameter selection)
+    split: Mapped[str] = mapped_column(String(8), default="eval", server_default="eval")
+
+
+#: the splits a result row can be of (``results.split``)
+SPLITS = ("eval", "val")
 
 
 @dataclass
@@ -161,6 +171,7 @@ class ResultRow:
     value: float
     unit: str
     num_images: int
+    split: str = "eval"  # ``val``: scored on the validation samples held out of training
 
 
 def normalize_url(url_or_path: str) -> str:
@@ -171,7 +182,7 @@ def normalize_url(url_or_path: str) -> str:
 
 
 #: the schema revision this version writes (``uncle_bench/results/migrations/versions``)
-SCHEMA_REVISION = "0003"
+SCHEMA_REVISION = "0004"
 MIGRATIONS_DIR = Path(__file__).resolve().parent / "migrations"
 #: run states: a run is ``running`` while a process holds its lease
 STATUSES = ("running", "complete", "failed", "interrupted")
@@ -399,6 +410,7 @@ class ResultStore:
                         value=float(row.value),
                         unit=row.unit,
                         num_images=row.num_images,
+                        split=row.split,
                     )
                 )
 
@@ -530,12 +542,17 @@ class ResultStore:
                 for r in session.scalars(select(Run).order_by(Run.created_at))
             ]
 
-    def long_rows(self, run_id: str | None = None) -> list[dict[str, Any]]:
+    def long_rows(self, run_id: str | None = None, *, split: str = "eval") -> list[dict[str, Any]]:
         """Tidy rows: run_id, model, strategy, sequence, seed, stage, train_dataset, eval_dataset,
-        metric, value, unit, status (plus eval_index)."""
+        metric, value, unit, status (plus eval_index), of one split: ``"eval"`` (the default,
+        what every table reads) or ``"val"`` (the validation samples held out of training,
+        ``eval.validation``); the rows have the same keys either way."""
+        if split not in SPLITS:
+            raise ValueError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
         stmt = (
             select(Result, Run)
             .join(Run, Run.id == Result.run_id)
+            .where(Result.split == split)
             .order_by(Run.created_at, Result.run_id, Result.stage, Result.eval_index, Result.metric)
         )
         if run_id is not None:
