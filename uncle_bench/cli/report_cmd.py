@@ -2,7 +2,9 @@
 :func:`uncle_bench.reporting.tables.long_table` / :func:`~uncle_bench.reporting.tables.summary_table`
 / :func:`~uncle_bench.reporting.tables.seed_table`, and the paper's tables
 (:func:`uncle_bench.reporting.paper_table.build_tables`, rendered by
-:func:`uncle_bench.reporting.render.render_tables`)."""
+:func:`uncle_bench.reporting.render.render_tables`), the hyper-parameter selection on the
+validation split and the rank stability across seeds
+(:mod:`uncle_bench.reporting.selection`)."""
 
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ from uncle_bench.cli.common import DEFAULT_DB, fail
 
 __all__ = ["report", "TABLES", "FORMATS", "PAPER_FORMATS"]
 
-TABLES = ("long", "summary", "seeds", "paper", "runs", "losses")
+TABLES = ("long", "summary", "seeds", "paper", "runs", "losses", "selection", "ranks")
 #: formats of the long, summary and seeds tables
 FORMATS = ("csv", "json", "markdown")
 #: formats of ``--table paper``; ``latex``, ``md`` and ``html`` imply it
@@ -43,6 +45,8 @@ def _read(db: str, run_id: str | None) -> tuple[list, list]:
         runs = [{**r, "run_id": r["id"]} for r in runs]
         for run in runs:  # the loss history, for --table losses
             run["losses"] = store.loss_history(run["id"])
+        for run in runs:  # the validation rows (eval.validation), for --table selection
+            run["val_rows"] = store.long_rows(run["id"], split="val")
         return store.long_rows(run_id), runs
     finally:
         store.close()
@@ -67,6 +71,18 @@ def _table(rows: list, runs: list, table: str):
         return summary_table(rows, runs)
     if table == "seeds":
         return seed_table(rows, runs)
+    if table in ("selection", "ranks"):
+        from uncle_bench.reporting.selection import (
+            rank_stability,
+            ranks_table,
+            select_hyperparameters,
+            selection_table,
+        )
+
+        if table == "ranks":
+            return ranks_table(rank_stability(rows, runs))
+        val_rows = [row for run in runs for row in run["val_rows"]]
+        return selection_table(select_hyperparameters(rows, val_rows, runs))
     fail(f"unknown --table {table!r}; expected {', '.join(TABLES)}")
 
 
@@ -131,7 +147,8 @@ def report(
                             help="csv | json | markdown; with --table paper: latex | md | csv | "
                                  "html (latex, md and html imply --table paper)"),
     table: Optional[str] = typer.Option(None, "--table",
-                                        help="long (default) | summary | seeds | paper"),
+                                        help="long (default) | summary | seeds | paper | runs "
+                                             "| losses | selection | ranks"),
     run_id: Optional[str] = typer.Option(None, "--run", help="only this run"),
     sequences: Optional[List[str]] = typer.Option(None, "--sequence",
                                                   help="only this sequence (repeatable)"),
@@ -142,7 +159,9 @@ def report(
     naming the cells an incomplete run lacks, mean ± sd over seeds, or the paper's tables (a
     table per sequence, rows model × strategy, Average Forgetting / Average Performance / SPTO
     over MAE, RMSE, iMAE, iRMSE; complete runs only, never mixing versions, presets or thread
-    counts)."""
+    counts), the hyper-parameter value each strategy's validation split selects with its
+    evaluation numbers (selection), or whether the strategies' ranking is stable across seeds
+    (ranks)."""
     if table is None:
         table = "paper" if fmt in ("latex", "md", "html") else "long"
     if table not in TABLES:

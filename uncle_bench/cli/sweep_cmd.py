@@ -69,5 +69,28 @@ def sweep_cmd(
     typer.echo(f"\n{result.stage_trainings} stage trainings, {result.stage_reuses} reused from "
                f"the cache, {len(result.failed_tasks)} tasks failed or not run; "
                f"{result.wall_time_s:.1f} s; results in {db}")
+    if any(spec.grid for spec in grid.strategy_specs()):
+        _print_selection(plan, db)
     if not result.ok:
         raise typer.Exit(1)
+
+
+def _print_selection(plan, db: str) -> None:
+    """The grid has a hyper-parameter axis: each strategy's value selected on the validation
+    split (:func:`uncle_bench.reporting.selection.select_hyperparameters`) over this sweep's
+    runs."""
+    from uncle_bench.reporting.selection import format_selections, select_hyperparameters
+    from uncle_bench.results.store import ResultStore
+
+    ids = {cell.run_id for cell in plan.cells}
+    store = ResultStore(db)
+    try:
+        runs = [r for r in store.runs() if r["id"] in ids]
+        rows = [r for r in store.long_rows() if r["run_id"] in ids]
+        val_rows = [r for r in store.long_rows(split="val") if r["run_id"] in ids]
+    finally:
+        store.close()
+    typer.echo("\nhyper-parameter selection on the validation split "
+               "(uncle-bench report --table selection):")
+    for line in format_selections(select_hyperparameters(rows, val_rows, runs)):
+        typer.echo(f"  {line}")
