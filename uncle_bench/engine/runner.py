@@ -8,7 +8,10 @@ Phases, in order (each a small function below; :class:`RunHooks` fires an event 
                      for "did this stage learn"
     for stage k:     before_stage -> steps -> after_stage -> save -> evaluate -> write
                      (every ``train.checkpoint_every`` steps a mid-stage checkpoint
-                     ``stage-K.partial.pt``, removed after the write)
+                     ``stage-K.partial.pt``, removed after the write); with
+                     ``eval.validation`` the evaluation also scores every dataset's held-out
+                     training samples, written as rows of split ``val``
+                     (:mod:`uncle_bench.engine.validation`)
     finish           the run's status and wall time
 
 Stage k >= 1 trains on D_k from stage k-1's final weights and optimizer state (as the official

@@ -28,7 +28,7 @@ sample sd. A group in which a candidate lacks a validation score for a seed (run
 
 **Rank stability** (:func:`rank_stability`). For one model and sequence (and setup), the
 *entries* are the strategies (each configuration a strategy was run with is an entry of its own,
-e.g. ``ewc[strategy.params.lambda_ewc=100]``) and :math:`S` the seeds every entry has. Per seed
+e.g. ``ewc[lambda_ewc=100]``) and :math:`S` the seeds every entry has. Per seed
 the entries are ranked by a CL metric of an error metric on the evaluation rows (lower is
 better; tied scores share their mean rank). The ranking is *identical* when every seed gives the
 same rank vector, and Kendall's :math:`\tau_b` between two seeds' scores :math:`x, y` is
@@ -351,7 +351,8 @@ def rank_stability(rows: Iterable[Mapping[str, Any]], runs: Iterable[Mapping[str
     for (sequence, setup, model), entries in groups.items():
         labels = {}
         for strategy, digest in entries:
-            variant = _variant_labels(configs[(sequence, setup, model, strategy)])[digest]
+            variant = _variant_labels(configs[(sequence, setup, model, strategy)])[digest] \
+                .replace("strategy.params.", "")
             labels[(strategy, digest)] = f"{strategy}[{variant}]" if variant else strategy
         names = sorted(entries, key=lambda e: labels[e])
         common = sorted(set.intersection(*(set(entries[e]) for e in names)))
@@ -442,9 +443,11 @@ def format_selections(selections: Iterable[Selection]) -> list[str]:
         if sel.selected is None:
             lines.append(head + f"{sel.note} ({crit}: {cands})")
             continue
+        what = (f"one setting, params {sel.selected.label}" if len(sel.candidates) == 1
+                else f"selected {sel.selected.label}")
         ap = sel.evaluation.get(f"average_performance.{sel.metric}")
         af = sel.evaluation.get(f"average_forgetting_pct.{sel.metric}")
-        lines.append(head + f"selected {sel.selected.label} ({crit}: {cands}); evaluation "
+        lines.append(head + f"{what} ({crit}: {cands}); evaluation "
                      f"AP {sel.metric} {ap.format('.1f') if ap else 'nan'}, AF {sel.metric} "
                      f"{af.format('.2f') if af else 'nan'} %")
     return lines
