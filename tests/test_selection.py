@@ -435,6 +435,24 @@ def test_a_sweep_with_a_hyper_parameter_axis_reports_the_selection(tmp_path):
     cells = [r.cell("average_performance.mae").mean for r in tables[0].rows
              if r.strategy == "ewc" and r.variant.endswith("=" + chosen["params"].split("=")[1])]
     assert cells == [pytest.approx(float(chosen["eval_ap_mae"]))]
+    # an EWC cell (stage 1 reused from finetune's cache) has the rows of a plain run, both splits
+    from uncle_bench.engine.sweep import load_grid, plan_sweep
+
+    cell = next(c for c in plan_sweep(load_grid(path)).cells
+                if c.config.strategy.name == "ewc" and c.config.seed == 1)
+    plain_db = tmp_path / "plain.sqlite"
+    run_sequence(cell.config, db_url=str(plain_db), workdir=tmp_path / "plain",
+                 registry=gt_registry())
+    for split in ("eval", "val"):
+        got = []
+        for where, run_id in ((db, cell.run_id), (plain_db, None)):
+            store = ResultStore(str(where))
+            try:
+                got.append([{k: v for k, v in r.items() if k != "run_id"}
+                            for r in store.long_rows(run_id, split=split)])
+            finally:
+                store.close()
+        assert got[0] == got[1] and len(got[0]) == 3 * 2 * 4
     ranks = runner.invoke(app, ["report", "--db", str(db), "--table", "ranks"])
     assert ranks.exit_code == 0, ranks.output
     [af, ap] = list(csv.DictReader(io.StringIO(ranks.stdout)))
