@@ -9,6 +9,7 @@ never committed; this script runs it from a folder outside the repository::
         --official /tmp/official
     python bench/official_compare.py --official /tmp/official [--rows kbnet-indoor,voiced-outdoor]
         [--batch 2] [--repeats 3] [--warmup 1] [--threads 1] [--json out.json]
+        [--ours-option fast_backward=true]   # model options of our side (YAML values)
 
 Each row runs in its own process (the official modules of the three models share top-level names
 such as ``posenet_model``), which builds the official per-model wrapper
@@ -128,7 +129,21 @@ def _official_model(official: Path, model: str, setting: str, lo: float, hi: flo
         max_predict_depth=hi, device=cpu)
 
 
-def worker(row: str, official: Path, batch: int, repeats: int, warmup: int) -> dict:
+def parse_ours_options(items: list[str]) -> dict:
+    """``["KEY=VALUE", ...]`` -> ``{KEY: value}`` (values read as YAML: ``true``, ``3``, ``[5, 7]``)."""
+    import yaml
+
+    options = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise SystemExit(f"--ours-option {item!r}: expected KEY=VALUE")
+        options[key.strip()] = yaml.safe_load(value)
+    return options
+
+
+def worker(row: str, official: Path, batch: int, repeats: int, warmup: int,
+           ours_options: dict | None = None) -> dict:
     import torch
 
     from uncle_bench.ops.losses import LossWeights, unsupervised_loss
@@ -140,7 +155,7 @@ def worker(row: str, official: Path, batch: int, repeats: int, warmup: int) -> d
     torch.manual_seed(0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        ours = builders[model_name](setting)
+        ours = builders[model_name](setting, **(ours_options or {}))
     torch.manual_seed(0)
     theirs = _official_model(official, model_name, setting, ours.min_depth, ours.max_depth)
 
@@ -193,7 +208,7 @@ def worker(row: str, official: Path, batch: int, repeats: int, warmup: int) -> d
 
     result = {"row": row, "model": model_name, "setting": setting, "size": f"{height}x{width}",
               "batch": batch, "threads": torch.get_num_threads(), "repeats": repeats,
-              "warmup": warmup}
+              "warmup": warmup, "ours_options": dict(ours_options or {})}
     for phase, pair in (("step", (step_theirs, step_ours)), ("infer", (infer_theirs, infer_ours))):
         if phase == "step":
             theirs.train()
@@ -226,10 +241,12 @@ def format_table(results: list[dict]) -> str:
             "infer CPU-ms official / ours |")
     lines = [head, "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in results:
+        options = ", ".join(f"{k}={v}" for k, v in r.get("ours_options", {}).items())
+        model = f"{r['model']} ({options})" if options else r["model"]
         s_ratio = r["ours_step_median"] / r["official_step_median"]
         i_ratio = r["ours_infer_median"] / r["official_infer_median"]
         lines.append(
-            f"| {r['model']} | {r['setting']} | {r['size']} b{r['batch']} | "
+            f"| {model} | {r['setting']} | {r['size']} b{r['batch']} | "
             f"{r['official_step_median']:.2f} | {r['ours_step_median']:.2f} | {s_ratio:.2f} | "
             f"{r['official_infer_median']:.0f} | {r['ours_infer_median']:.0f} | {i_ratio:.2f} | "
             f"{r['official_step_cpu_median']:.2f} / {r['ours_step_cpu_median']:.2f} | "
@@ -250,6 +267,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--warmup", type=int, default=1)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path, default=None, help="also write the results as JSON")
+    ap.add_argument("--ours-option", action="append", default=[], metavar="KEY=VALUE",
+                    help="a model option of our side (repeatable), e.g. fast_backward=true")
     ap.add_argument("--table-from", type=Path, default=None, metavar="JSON",
                     help="print the table of earlier --json files (comma list) and exit")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
@@ -264,13 +283,14 @@ def main(argv: list[str] | None = None) -> int:
 
         torch.set_num_threads(args.threads)
         print(json.dumps(worker(args.worker, args.official.resolve(), args.batch, args.repeats,
-                                args.warmup)))
+                                args.warmup, parse_ours_options(args.ours_option))))
         return 0
     if args.extract_from is not None:
         extract(args.extract_from, args.official)
     if not (args.official / "depth_completion" / "src" / "kbnet_models.py").is_file():
         raise SystemExit(f"{args.official}: no official code there (depth_completion/src/"
                          "kbnet_models.py missing); pass --extract-from GIT_DIR")
+    parse_ours_options(args.ours_option)  # a malformed KEY=VALUE fails here, before any row
     rows = [r.strip() for r in args.rows.split(",") if r.strip()]
     unknown = [r for r in rows if r not in ROWS]
     if unknown:
@@ -278,13 +298,15 @@ def main(argv: list[str] | None = None) -> int:
     commit = (args.official / "OFFICIAL_COMMIT")
     print(f"official code: {args.official} ({commit.read_text().strip() if commit.exists() else '?'})"
           f", batch {args.batch}, threads {args.threads}, warm-up {args.warmup}, "
-          f"repeats {args.repeats} (interleaved), load average {os.getloadavg()[0]:.1f}", flush=True)
+          f"repeats {args.repeats} (interleaved), load average {os.getloadavg()[0]:.1f}"
+          + (f", ours with {args.ours_option}" if args.ours_option else ""), flush=True)
     results = []
     env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     for row in rows:
         cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", row, "--official",
                str(args.official.resolve()), "--batch", str(args.batch), "--repeats",
                str(args.repeats), "--warmup", str(args.warmup), "--threads", str(args.threads)]
+        cmd += [f"--ours-option={item}" for item in args.ours_option]
         proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
         if proc.returncode != 0:
             print(f"{row}: failed\n{proc.stderr[-3000:]}", file=sys.stderr)

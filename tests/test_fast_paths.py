@@ -5,6 +5,10 @@
   models whose forward leaves torch (scaffold-unet, VOICED) on random inputs.
 * The host tape itself: replay returns the recorded values, and a forward pass that calls
   ``host_value`` a different number of times on replay is an error, not a silent mix-up.
+* KBNet: the doubling sparse-to-dense pools equal ``max_pool2d`` bit for bit; the stride-2
+  convolutions with the faster input gradient (``fast_backward``) have the stock forward and
+  weight gradient bit for bit and the stock input gradient to float32 rounding, alone and in a
+  whole training step of the model.
 """
 
 from __future__ import annotations
@@ -91,3 +95,96 @@ def test_host_tape_mismatches_are_errors():
     with pytest.raises(RuntimeError, match="shape"):
         with replaying([value]):
             host_value(lambda: value, like=torch.zeros(3, 1))
+
+
+# ------------------------------------------------------------------------------------------------
+# KBNet: the sparse-to-dense pools and the KB layers' fused 1x1 stride-2 convolution
+# ------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("shape", [(2, 1, 48, 64), (1, 1, 7, 9), (3, 2, 33, 5)])
+@pytest.mark.parametrize("sizes", [(15, 17), (23, 27, 29), (5, 7, 9, 11, 13), (3,)])
+def test_kbnet_doubling_pools_equal_max_pool2d(shape, sizes):
+    from uncle_bench_plugins.models.kbnet import max_pools_same
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(shape, generator=g)
+    x[torch.rand(shape, generator=g) < 0.7] = -999.0  # the min pools' empty-pixel marker
+    fast = max_pools_same(x, sizes)
+    assert len(fast) == len(sizes)
+    for k, pooled in zip(sizes, fast):
+        assert torch.equal(pooled, torch.nn.functional.max_pool2d(x, k, stride=1, padding=k // 2))
+
+
+@pytest.mark.parametrize("shape", [(2, 51, 48, 64), (2, 99, 24, 32), (1, 7, 13, 9)])
+def test_kbnet_stride2_pointwise_conv_equals_the_stock_convolution(shape):
+    from uncle_bench_plugins.models.kbnet import stride2_pointwise_conv
+
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(shape, generator=g, requires_grad=True)
+    weight = torch.randn(16, shape[1], 1, 1, generator=g, requires_grad=True)
+
+    def grads(conv):
+        x.grad = weight.grad = None
+        out = conv(x, weight)
+        out.backward(torch.randn(out.shape, generator=torch.Generator().manual_seed(2)))
+        return out.detach(), x.grad.clone(), weight.grad.clone()
+
+    out, gx, gw = grads(stride2_pointwise_conv)
+    ref_out, ref_gx, ref_gw = grads(lambda a, w: torch.nn.functional.conv2d(a, w, stride=2))
+    assert torch.equal(out, ref_out)  # the forward is the stock convolution
+    assert torch.equal(gw, ref_gw)  # so is the weight gradient
+    torch.testing.assert_close(gx, ref_gx, rtol=1e-5, atol=1e-6)
+    assert torch.equal(gx[:, :, 1::2] == 0, ref_gx[:, :, 1::2] == 0)
+    assert float(ref_gx.abs().max()) > 0
+    with torch.no_grad():  # no gradient: the plain convolution
+        assert torch.equal(stride2_pointwise_conv(x, weight), ref_out)
+
+
+@pytest.mark.parametrize("shape", [(2, 19, 48, 64), (2, 8, 13, 9), (1, 5, 6, 7)])
+def test_kbnet_stride2_conv3x3_equals_the_stock_convolution(shape):
+    from uncle_bench_plugins.models.kbnet import stride2_conv3x3
+
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(shape, generator=g, requires_grad=True)
+    weight = torch.randn(12, shape[1], 3, 3, generator=g, requires_grad=True)
+
+    def grads(conv):
+        x.grad = weight.grad = None
+        out = conv(x, weight)
+        out.backward(torch.randn(out.shape, generator=torch.Generator().manual_seed(4)))
+        return out.detach(), x.grad.clone(), weight.grad.clone()
+
+    out, gx, gw = grads(stride2_conv3x3)
+    ref_out, ref_gx, ref_gw = grads(
+        lambda a, w: torch.nn.functional.conv2d(a, w, stride=2, padding=1))
+    assert torch.equal(out, ref_out) and torch.equal(gw, ref_gw)
+    torch.testing.assert_close(gx, ref_gx, rtol=1e-5, atol=1e-5)
+    assert float(ref_gx.abs().max()) > 0
+
+
+@pytest.mark.parametrize("setting", ["indoor", "outdoor"])
+def test_kbnet_fast_backward_step_equals_the_stock_backward(setting):
+    """One training step's loss and gradients with ``fast_backward`` on and off (the default):
+    the same forward (bit for bit), the same gradients to float32 rounding."""
+    from tests.test_official_losses import make_batch
+    from uncle_bench.ops.losses import LossWeights, unsupervised_loss
+    from uncle_bench_plugins.models import build_kbnet
+
+    results = []
+    for fast in (True, False):
+        torch.manual_seed(0)
+        model = build_kbnet(setting, fast_backward=fast)
+        model.train()
+        batch = make_batch(setting, masked=False)
+        total, _, depth = unsupervised_loss(model, batch, LossWeights(variant="official"))
+        total.backward()
+        results.append((total.detach(), depth.detach(),
+                        {n: p.grad for n, p in model.named_parameters() if p.grad is not None}))
+    (t1, d1, g1), (t2, d2, g2) = results
+    assert torch.equal(t1, t2) and torch.equal(d1, d2)
+    assert set(g1) == set(g2) and len(g1) > 50
+    for name in g2:
+        scale = float(g2[name].abs().max())
+        torch.testing.assert_close(g1[name], g2[name], rtol=1e-4, atol=1e-5 * scale + 1e-12,
+                                   msg=lambda m, n=name: f"{n}: {m}")

@@ -31,6 +31,19 @@ Every official checkpoint was trained that way, so the default ``"official"`` re
 ``"exact"`` scales ``K`` by each level's true size ratio (``(w_l/w_0, h_l/h_0)`` on fx, cx and
 fy, cy), which is what the paper describes.
 
+Speed (CPU), with the forward unchanged bit for bit (the official function):
+
+* the sparse-to-dense pools are computed separably with shared doubling maxima
+  (:func:`max_pools_same`; max is exact, so the values are ``max_pool2d``'s);
+* ``fast_backward`` (option, default off): the encoder's stride-2 convolutions without batch norm
+  (the KB blocks' image, depth and fused convolutions, level 5) keep the stock forward and weight
+  gradient but compute their *input* gradient with faster kernels (:func:`stride2_conv3x3`,
+  :func:`stride2_pointwise_conv`): the stock CPU backward of a stride-2 convolution is 2-4x
+  slower than its forward. Those input gradients equal the stock ones to float32 rounding (not
+  bit for bit), and training amplifies rounding, so a run with it does not reproduce a run
+  without it (in the smoke run the stage-1 errors moved by 0.1-1.6 %, later ones more); hence
+  opt-in (``--set model.options.fast_backward=true``).
+
 Official loss (:attr:`KBNetModel.official_loss`, ``loss.variant = "official"``): KBNet's
 ``losses.py`` computes SSIM without padding and resizes its (H-2) x (W-2) map back to H x W with
 nearest neighbour, divides the colour and SSIM sums of each sample by the sum of its image weights
@@ -52,6 +65,7 @@ from __future__ import annotations
 from typing import Any, Literal, Sequence
 
 import torch
+import torch.nn.functional as F
 from pydantic import Field, field_validator
 from torch import nn
 
@@ -59,7 +73,7 @@ from uncle_bench.api.ops import LossVariant, remove_outliers
 
 from .base import PaperModel, inverse_depth_to_depth
 from .decoders import MULTISCALE_DECODER_OFFICIAL_RULES, MultiScaleDecoder
-from .layers import ConvBlock, conv_stack, count_parameters, max_pool_same
+from .layers import ConvBlock, conv_stack, count_parameters
 from .official_import import OfficialLayout, OfficialPart, Rule
 from .posenet_resnet import RESNET_POSE_OFFICIAL_PARTS, ResNetPoseNet
 from .settings import DEPTH_FILTERS, IMAGE_FILTERS, ModelOptions, parse_options, setting_config
@@ -89,6 +103,13 @@ class KBNetOptions(ModelOptions):
         default="official",
         description="per-level K scaling: 'official' (level-1 scale everywhere) or 'exact'",
     )
+    fast_backward: bool = Field(
+        default=False,
+        description="compute the input gradients of the encoder's stride-2 convolutions with the "
+        "faster kernels of kbnet.py (same forward and weight gradients; input gradients equal "
+        "to float32 rounding, so trained weights differ from the default's); false: the stock "
+        "backward",
+    )
     min_pool_sizes: list[int] | None = Field(default=None, description="override min pool sizes")
     max_pool_sizes: list[int] | None = Field(default=None, description="override max pool sizes")
 
@@ -98,6 +119,169 @@ class KBNetOptions(ModelOptions):
         if sizes is not None and any(s < 1 or s % 2 == 0 for s in sizes):
             raise ValueError(f"pool sizes must be odd and positive, got {sizes}")
         return sizes
+
+
+def _window_maxima_1d(x: torch.Tensor, sizes: Sequence[int], dim: int) -> list[torch.Tensor]:
+    """For each odd ``k`` in ``sizes``: the max over the centred window of ``k`` along ``dim``
+    (``-inf`` beyond the ends), as ``F.max_pool1d(k, stride=1, padding=k // 2)`` along ``dim``.
+
+    Doubling: ``m_1 = x``, ``m_{2w}(i) = max(m_w(i), m_w(i + w))`` (window ``[i, i + 2w)``);
+    a window of ``k`` with ``w <= k <= 2w`` is ``max(m_w(i - k//2), m_w(i + k//2 + 1 - w))``.
+    Max is exact, so the values equal the pools' (``log2(k) + 1`` maxima per size instead of
+    ``k`` comparisons per pixel).
+    """
+    if not sizes:
+        return []
+    reach = max(sizes) // 2
+    n = x.shape[dim]
+    padded = F.pad(
+        x.movedim(dim, -1), (reach, reach), value=float("-inf")
+    ).movedim(-1, dim)  # index j of ``padded`` is position j - reach of ``x``
+    maxima = {1: padded}
+    width = 1
+    while 2 * width <= max(sizes):
+        prev = maxima[width]
+        length = prev.shape[dim] - width
+        maxima[2 * width] = torch.maximum(
+            prev.narrow(dim, 0, length), prev.narrow(dim, width, length)
+        )
+        width *= 2
+    out = []
+    for k in sizes:
+        w = 1 << (k.bit_length() - 1)  # the largest power of two <= k
+        m = maxima[w]
+        lo = m.narrow(dim, reach - k // 2, n)
+        hi = m.narrow(dim, reach + k // 2 + 1 - w, n)
+        out.append(lo if w == k else torch.maximum(lo, hi))
+    return out
+
+
+def max_pools_same(x: torch.Tensor, sizes: Sequence[int]) -> list[torch.Tensor]:
+    """``[F.max_pool2d(x, k, stride=1, padding=k // 2) for k in sizes]`` (odd ``k > 1``), the
+    same values computed separably (rows, then columns) with shared doubling maxima
+    (:func:`_window_maxima_1d`); the padding never wins, as in ``max_pool2d``."""
+    rows = _window_maxima_1d(x, sizes, dim=-2)
+    return [_window_maxima_1d(r, [k], dim=-1)[0] for r, k in zip(rows, sizes)]
+
+
+class _Stride2PointwiseConv(torch.autograd.Function):
+    """``F.conv2d(x, weight, stride=2)`` for a 1 x 1 ``weight`` (no bias, no padding).
+
+    The forward is that convolution. Its stock CPU backward computes the input gradient on the
+    full-resolution grid (zeros off the stride-2 grid) and is several times slower than the
+    forward; here the input gradient is computed on the stride-2 positions only (a 1 x 1
+    stride-1 convolution backward) and scattered into zeros, and the weight gradient by the stock
+    kernel (the same bits). Values equal the stock backward to float32 rounding (bit-equal where
+    both kernels sum in the same order; ``tests/test_fast_paths.py``).
+    """
+
+    @staticmethod
+    def forward(ctx, x, weight):
+        ctx.save_for_backward(x, weight)
+        return F.conv2d(x, weight, stride=2)
+
+    @staticmethod
+    def backward(ctx, grad):
+        x, weight = ctx.saved_tensors
+        grad_x = grad_w = None
+        if ctx.needs_input_grad[1]:
+            grad_w = torch.ops.aten.convolution_backward(
+                grad, x, weight, None, [2, 2], [0, 0], [1, 1], False, [0, 0], 1,
+                [False, True, False],
+            )[1]
+        if ctx.needs_input_grad[0]:
+            sub = x[:, :, ::2, ::2]
+            grad_sub = torch.ops.aten.convolution_backward(
+                grad.contiguous(), sub, weight, None, [1, 1], [0, 0], [1, 1], False, [0, 0], 1,
+                [True, False, False],
+            )[0]
+            grad_x = grad_sub.new_zeros(x.shape)
+            grad_x[:, :, ::2, ::2] = grad_sub
+        return grad_x, grad_w
+
+
+def stride2_pointwise_conv(x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """:class:`_Stride2PointwiseConv` when a gradient is needed, else ``F.conv2d``."""
+    if torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad):
+        return _Stride2PointwiseConv.apply(x, weight)
+    return F.conv2d(x, weight, stride=2)
+
+
+def _stride2_conv3x3_input_grad(grad: torch.Tensor, weight: torch.Tensor, shape) -> torch.Tensor:
+    """``d conv2d(x, weight, stride=2, padding=1) / dx`` applied to ``grad`` (a 3 x 3 ``weight``),
+    as four stride-1 convolutions, one per parity of the input pixel: input row ``2i`` receives
+    output row ``i`` through kernel row 1, row ``2i + 1`` output rows ``i`` (kernel row 2) and
+    ``i + 1`` (kernel row 0); likewise for columns."""
+    n, c, h, w = shape
+    wt = weight.transpose(0, 1)  # (C_in, C_out, 3, 3)
+    ho, wo = grad.shape[-2:]
+    padded = F.pad(grad, (0, 1, 0, 1))
+    k_even_even = wt[:, :, 1:2, 1:2]
+    k_even_odd = torch.stack([wt[:, :, 1, 2], wt[:, :, 1, 0]], -1)[:, :, None, :]
+    k_odd_even = torch.stack([wt[:, :, 2, 1], wt[:, :, 0, 1]], -1)[:, :, :, None]
+    k_odd_odd = torch.stack(
+        [torch.stack([wt[:, :, 2, 2], wt[:, :, 2, 0]], -1),
+         torch.stack([wt[:, :, 0, 2], wt[:, :, 0, 0]], -1)], -2
+    )
+    out = grad.new_empty(n, c, 2 * ho, 2 * wo)
+    out[:, :, 0::2, 0::2] = F.conv2d(grad, k_even_even.contiguous())
+    out[:, :, 0::2, 1::2] = F.conv2d(padded[:, :, :ho, :], k_even_odd.contiguous())
+    out[:, :, 1::2, 0::2] = F.conv2d(padded[:, :, :, :wo], k_odd_even.contiguous())
+    out[:, :, 1::2, 1::2] = F.conv2d(padded, k_odd_odd.contiguous())
+    return out[:, :, :h, :w]
+
+
+class _Stride2Conv3x3(torch.autograd.Function):
+    """``F.conv2d(x, weight, stride=2, padding=1)`` for a 3 x 3 ``weight`` (no bias).
+
+    The forward and the weight gradient are the stock kernels (the same bits); the input gradient,
+    whose stock CPU kernel is 2-3x slower than the forward, is computed by
+    :func:`_stride2_conv3x3_input_grad` (equal to float32 rounding, ``tests/test_fast_paths.py``).
+    """
+
+    @staticmethod
+    def forward(ctx, x, weight):
+        ctx.save_for_backward(x, weight)
+        return F.conv2d(x, weight, stride=2, padding=1)
+
+    @staticmethod
+    def backward(ctx, grad):
+        x, weight = ctx.saved_tensors
+        grad_x = grad_w = None
+        if ctx.needs_input_grad[1]:
+            grad_w = torch.ops.aten.convolution_backward(
+                grad, x, weight, None, [2, 2], [1, 1], [1, 1], False, [0, 0], 1,
+                [False, True, False],
+            )[1]
+        if ctx.needs_input_grad[0]:
+            grad_x = _stride2_conv3x3_input_grad(grad.contiguous(), weight, x.shape)
+        return grad_x, grad_w
+
+
+def stride2_conv3x3(x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """:class:`_Stride2Conv3x3` when a gradient is needed, else ``F.conv2d``."""
+    if torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad):
+        return _Stride2Conv3x3.apply(x, weight)
+    return F.conv2d(x, weight, stride=2, padding=1)
+
+
+def _run_block(stack: nn.Module, x: torch.Tensor, fast: bool) -> torch.Tensor:
+    """``stack(x)`` for a :class:`ConvBlock` or a ``conv_stack`` of them; with ``fast`` the
+    stride-2 convolutions (1 x 1 or 3 x 3, no batch norm) use the faster backward above."""
+    blocks = stack if isinstance(stack, nn.Sequential) else (stack,)
+    for block in blocks:
+        conv = block.conv
+        if fast and block.bn is None and conv.stride == (2, 2) and conv.bias is None:
+            if conv.kernel_size == (1, 1) and conv.padding == (0, 0):
+                x = stride2_pointwise_conv(x, conv.weight)
+            elif conv.kernel_size == (3, 3) and conv.padding == (1, 1):
+                x = stride2_conv3x3(x, conv.weight)
+            else:
+                x = conv(x)
+            x = block.act(x) if block.act is not None else x
+        else:
+            x = block(x)
+    return x
 
 
 class SparseToDensePool(nn.Module):
@@ -128,11 +312,10 @@ class SparseToDensePool(nn.Module):
         z = x[:, 0:1]
         pyramid = []
         flagged = torch.where(z == 0, torch.full_like(z, -999.0), -z)
-        for s in self.min_pool_sizes:
-            pooled = -max_pool_same(flagged, s)
+        for pooled in max_pools_same(flagged, self.min_pool_sizes):
+            pooled = -pooled
             pyramid.append(torch.where(pooled == 999, torch.zeros_like(pooled), pooled))
-        for s in self.max_pool_sizes:
-            pyramid.append(max_pool_same(z, s))
+        pyramid.extend(max_pools_same(z, self.max_pool_sizes))
         mixed = self.mix(torch.cat(pyramid, dim=1))
         return self.fuse(torch.cat([mixed, x], dim=1))
 
@@ -155,14 +338,17 @@ class CalibratedBackprojectionBlock(nn.Module):
         self.proj = ConvBlock(in_depth, 1, 1, 1, "leaky_relu")
         self.fuse_conv = ConvBlock(in_fused + 3, out_fused, 1, 2, "leaky_relu")
 
-    def forward(self, image, depth, coordinates, fused=None, need_image: bool = True):
+    def forward(self, image, depth, coordinates, fused=None, need_image: bool = True,
+                fast_backward: bool = False):
         # The last KB block's image output feeds nothing (level 5 reads the fused features): its
         # convolution exists (and is counted) as in the official code, but is not evaluated.
-        image_out = self.image_conv(image) if need_image else None
-        depth_out = self.depth_conv(torch.cat([depth, coordinates], dim=1))
+        image_out = _run_block(self.image_conv, image, fast_backward) if need_image else None
+        depth_out = _run_block(self.depth_conv, torch.cat([depth, coordinates], dim=1),
+                               fast_backward)
         xyz = coordinates * self.proj(depth)
         parts = [image, xyz] if fused is None else [image, xyz, fused]
-        return image_out, depth_out, self.fuse_conv(torch.cat(parts, dim=1))
+        return image_out, depth_out, _run_block(self.fuse_conv, torch.cat(parts, dim=1),
+                                                fast_backward)
 
 
 def _camera_coordinates(intrinsics: torch.Tensor, height: int, width: int) -> torch.Tensor:
@@ -196,8 +382,10 @@ class KBNetEncoder(nn.Module):
         image_filters: Sequence[int] = IMAGE_FILTERS,
         depth_filters: Sequence[int] = DEPTH_FILTERS,
         intrinsics_scaling: IntrinsicsScaling = "official",
+        fast_backward: bool = False,
     ):
         super().__init__()
+        self.fast_backward = bool(fast_backward)
         if intrinsics_scaling not in ("official", "exact"):
             raise ValueError(
                 f"intrinsics_scaling must be 'official' or 'exact', got {intrinsics_scaling!r}"
@@ -244,10 +432,15 @@ class KBNetEncoder(nn.Module):
                 k = _scale_intrinsics(intrinsics, sx, sy)
             coordinates = _camera_coordinates(k, height, width)
             image, depth, fused = block(
-                image, depth, coordinates, fused, need_image=level < KB_LEVELS - 1
+                image, depth, coordinates, fused, need_image=level < KB_LEVELS - 1,
+                fast_backward=self.fast_backward,
             )
             skips.append(torch.cat([fused, depth], dim=1))
-        latent = torch.cat([self.last_image(fused), self.last_depth(depth)], dim=1)
+        fast = self.fast_backward
+        latent = torch.cat(
+            [_run_block(self.last_image, fused, fast), _run_block(self.last_depth, depth, fast)],
+            dim=1,
+        )
         return latent, skips
 
 
@@ -261,12 +454,15 @@ class KBNetNet(nn.Module):
         min_pool_sizes: Sequence[int],
         max_pool_sizes: Sequence[int],
         intrinsics_scaling: IntrinsicsScaling = "official",
+        fast_backward: bool = False,
     ):
         super().__init__()
         self.min_depth = float(min_depth)
         self.max_depth = float(max_depth)
         self.sparse_to_dense_pool = SparseToDensePool(2, min_pool_sizes, max_pool_sizes)
-        self.encoder = KBNetEncoder(intrinsics_scaling=intrinsics_scaling)
+        self.encoder = KBNetEncoder(
+            intrinsics_scaling=intrinsics_scaling, fast_backward=fast_backward
+        )
         fused = [i + d for i, d in zip(IMAGE_FILTERS, DEPTH_FILTERS)]
         skips = list(fused[:-1][::-1]) + [0]
         self.decoder = MultiScaleDecoder(fused[-1], skips, DECODER_FILTERS, 1)
@@ -358,6 +554,7 @@ class KBNetModel(PaperModel):
             self.min_pool_sizes,
             self.max_pool_sizes,
             options.intrinsics_scaling,
+            options.fast_backward,
         )
         self.pose_net = ResNetPoseNet(rotation="axis", activation="relu")
         self.official_parameters = {
@@ -390,6 +587,7 @@ class KBNetModel(PaperModel):
             "decoder_filters": list(DECODER_FILTERS),
             "backprojection_levels": list(range(KB_LEVELS)),
             "intrinsics_scaling": self.options.intrinsics_scaling,
+            "fast_backward": self.options.fast_backward,
             "outlier_removal": {"kernel_size": 7, "threshold": 1.5, "applied_to": "validity input"},
             "output": "sigmoid, inverse depth",
             "pose": {"encoder": "resnet18", "rotation": "axis", "activation": "relu"},
