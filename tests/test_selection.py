@@ -202,6 +202,21 @@ def test_a_dataset_without_training_ground_truth_or_with_too_few_samples_is_refu
             store.close()
 
 
+@pytest.mark.parametrize("value, expected", [
+    ("-1", "greater than or equal to 0"),
+    ("1.5", "a count (1, 2, ...) or a fraction in (0, 1)"),
+    ("abc", "valid number"),
+    ("inf", "finite number"),
+    ("nan", "eval.validation"),
+])
+def test_a_bad_validation_value_is_named_in_the_error(value, expected):
+    from uncle_bench.engine.config import ConfigError, build_config
+
+    with pytest.raises(ConfigError) as info:
+        build_config(preset="smoke", set_items=[f"eval.validation={value}"])
+    assert "eval.validation" in str(info.value) and expected in str(info.value)
+
+
 # --------------------------------------------------------------------------------------------
 # Selection on constructed rows
 # --------------------------------------------------------------------------------------------

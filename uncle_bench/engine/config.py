@@ -147,7 +147,7 @@ class EvalConfig(_Strict):
     max_images: int | None = Field(default=None, ge=1)
     untrained: bool = Field(default=True, description="also evaluate before stage 1 (stage 0)")
     validation: float = Field(
-        default=0, ge=0,
+        default=0, ge=0, allow_inf_nan=False,
         description="training samples of every dataset held out as its validation split "
         "(uncle_bench/engine/validation.py): a count (1, 2, ...) or a fraction in (0, 1) of "
         "num_train; removed from training and scored after every stage as rows of split 'val'. "
