@@ -367,3 +367,18 @@ def test_the_templates_ship_as_package_data():
 
     for name in ("table.tex.j2", "table.md.j2", "table.html.j2", "table.fragment.html.j2"):
         assert uncle_bench_leaderboard.resource("templates", name).is_file(), name
+
+
+def test_markdown_table_is_a_markdown_table_with_empty_nan_and_escaped_cells():
+    import pandas as pd
+
+    from uncle_bench.reporting.render import markdown_table
+
+    df = pd.DataFrame({"strategy": ["ewc|x", "lwf"], "seeds": [2, 1],
+                       "mae": [442.971873, float("nan")], "ok": [True, False]})
+    lines = markdown_table(df).splitlines()
+    assert lines[0] == "| strategy | seeds | mae | ok |"
+    assert lines[1] == "|---|---:|---:|---|"
+    assert lines[2] == r"| ewc\|x | 2 | 442.972 | True |"
+    assert lines[3] == "| lwf | 1 |  | False |"
+    assert len(lines) == 4

@@ -92,7 +92,9 @@ def _render(df, fmt: str) -> str:
     if fmt == "json":
         return df.to_json(orient="records", indent=2) + "\n"
     if fmt == "markdown":
-        return df.to_string(index=False) + "\n"
+        from uncle_bench.reporting.render import markdown_table
+
+        return markdown_table(df)
     fail(f"unknown --format {fmt!r}; expected {', '.join(FORMATS)} "
          f"(or {', '.join(PAPER_FORMATS)} with --table paper)")
 

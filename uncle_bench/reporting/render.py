@@ -37,7 +37,7 @@ import uncle_bench_leaderboard
 from uncle_bench.reporting.paper_table import TIDY_COLUMNS, SequenceTable, tidy_records
 
 __all__ = ["FORMATS", "TEMPLATES", "HTML_FRAGMENT", "render_tables", "render_html_table",
-           "latex_escape", "markdown_escape"]
+           "latex_escape", "markdown_escape", "markdown_table"]
 
 FORMATS = ("latex", "md", "csv", "html")
 TEMPLATES = {"latex": "table.tex.j2", "md": "table.md.j2", "html": "table.html.j2"}
@@ -64,6 +64,29 @@ def markdown_escape(value: Any) -> str:
     """Text safe in a Markdown table cell (``|``, ``*``, backticks, ``_`` at a word's edge ...
     backslashed; ``nyu_v2`` stays as it is)."""
     return _MD_RE.sub(r"\\\1", str(value))
+
+
+def markdown_table(df: Any) -> str:
+    """A pandas DataFrame as a GitHub-flavoured Markdown table: a header row, a ``---`` rule
+    (right-aligned for numeric columns), one line per row; floats with 6 significant digits,
+    NaN and None as empty cells, every cell escaped (:func:`markdown_escape`)."""
+    import pandas as pd
+
+    def cell(value: Any) -> str:
+        if value is None or (isinstance(value, float) and math.isnan(value)):
+            return ""
+        if isinstance(value, float):
+            return format(value, ".6g")
+        return markdown_escape(value)
+
+    columns = [str(c) for c in df.columns]
+    numeric = [pd.api.types.is_numeric_dtype(df[c]) and not pd.api.types.is_bool_dtype(df[c])
+               for c in df.columns]
+    lines = ["| " + " | ".join(markdown_escape(c) for c in columns) + " |",
+             "|" + "|".join("---:" if n else "---" for n in numeric) + "|"]
+    for row in df.itertuples(index=False, name=None):
+        lines.append("| " + " | ".join(cell(v) for v in row) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def _load(name: str) -> str | None:
