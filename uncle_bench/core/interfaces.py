@@ -65,6 +65,11 @@ class DatasetAdapter(abc.ABC):
     receives the mapping as given (``self.options``). ``prepare()`` is called once
     before use and may generate or index files. Sample access is by index and must be
     deterministic: the same index gives the same tensors (augmentation is the harness's job).
+
+    Optional method: ``train_ground_truth(index) -> Tensor (1, H, W)``, metres, 0 = none: the
+    ground truth of training triplet ``index``'s frame t. ``eval.validation`` (a validation split
+    held out of the training samples, :mod:`uncle_bench.engine.validation`) and ScaffNet's
+    pre-training use it; without it validation is refused with an error naming the dataset.
     """
 
     name: ClassVar[str]
