@@ -116,6 +116,14 @@ def test_kbnet_doubling_pools_equal_max_pool2d(shape, sizes):
         assert torch.equal(pooled, torch.nn.functional.max_pool2d(x, k, stride=1, padding=k // 2))
 
 
+def _out_and_grads(conv, x, weight, seed):
+    """``conv(x, weight)``, and the gradients of x and weight for a random output gradient."""
+    x.grad = weight.grad = None
+    out = conv(x, weight)
+    out.backward(torch.randn(out.shape, generator=torch.Generator().manual_seed(seed)))
+    return out.detach(), x.grad.clone(), weight.grad.clone()
+
+
 @pytest.mark.parametrize("shape", [(2, 51, 48, 64), (2, 99, 24, 32), (1, 7, 13, 9)])
 def test_kbnet_stride2_pointwise_conv_equals_the_stock_convolution(shape):
     from uncle_bench_plugins.models.kbnet import stride2_pointwise_conv
@@ -124,14 +132,8 @@ def test_kbnet_stride2_pointwise_conv_equals_the_stock_convolution(shape):
     x = torch.randn(shape, generator=g, requires_grad=True)
     weight = torch.randn(16, shape[1], 1, 1, generator=g, requires_grad=True)
 
-    def grads(conv):
-        x.grad = weight.grad = None
-        out = conv(x, weight)
-        out.backward(torch.randn(out.shape, generator=torch.Generator().manual_seed(2)))
-        return out.detach(), x.grad.clone(), weight.grad.clone()
-
-    out, gx, gw = grads(stride2_pointwise_conv)
-    ref_out, ref_gx, ref_gw = grads(lambda a, w: torch.nn.functional.conv2d(a, w, stride=2))
+    out, gx, gw = _out_and_grads(stride2_pointwise_conv, x, weight, 2)
+    ref_out, ref_gx, ref_gw = _out_and_grads(lambda a, w: torch.nn.functional.conv2d(a, w, stride=2), x, weight, 2)
     assert torch.equal(out, ref_out)  # the forward is the stock convolution
     assert torch.equal(gw, ref_gw)  # so is the weight gradient
     torch.testing.assert_close(gx, ref_gx, rtol=1e-5, atol=1e-6)
@@ -149,15 +151,9 @@ def test_kbnet_stride2_conv3x3_equals_the_stock_convolution(shape):
     x = torch.randn(shape, generator=g, requires_grad=True)
     weight = torch.randn(12, shape[1], 3, 3, generator=g, requires_grad=True)
 
-    def grads(conv):
-        x.grad = weight.grad = None
-        out = conv(x, weight)
-        out.backward(torch.randn(out.shape, generator=torch.Generator().manual_seed(4)))
-        return out.detach(), x.grad.clone(), weight.grad.clone()
-
-    out, gx, gw = grads(stride2_conv3x3)
-    ref_out, ref_gx, ref_gw = grads(
-        lambda a, w: torch.nn.functional.conv2d(a, w, stride=2, padding=1))
+    out, gx, gw = _out_and_grads(stride2_conv3x3, x, weight, 4)
+    ref_out, ref_gx, ref_gw = _out_and_grads(
+        lambda a, w: torch.nn.functional.conv2d(a, w, stride=2, padding=1), x, weight, 4)
     assert torch.equal(out, ref_out) and torch.equal(gw, ref_gw)
     torch.testing.assert_close(gx, ref_gx, rtol=1e-5, atol=1e-5)
     assert float(ref_gx.abs().max()) > 0

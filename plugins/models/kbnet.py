@@ -164,47 +164,18 @@ def max_pools_same(x: torch.Tensor, sizes: Sequence[int]) -> list[torch.Tensor]:
     return [_window_maxima_1d(r, [k], dim=-1)[0] for r, k in zip(rows, sizes)]
 
 
-class _Stride2PointwiseConv(torch.autograd.Function):
-    """``F.conv2d(x, weight, stride=2)`` for a 1 x 1 ``weight`` (no bias, no padding).
-
-    The forward is that convolution. Its stock CPU backward computes the input gradient on the
-    full-resolution grid (zeros off the stride-2 grid) and is several times slower than the
-    forward; here the input gradient is computed on the stride-2 positions only (a 1 x 1
-    stride-1 convolution backward) and scattered into zeros, and the weight gradient by the stock
-    kernel (the same bits). Values equal the stock backward to float32 rounding (bit-equal where
-    both kernels sum in the same order; ``tests/test_fast_paths.py``).
-    """
-
-    @staticmethod
-    def forward(ctx, x, weight):
-        ctx.save_for_backward(x, weight)
-        return F.conv2d(x, weight, stride=2)
-
-    @staticmethod
-    def backward(ctx, grad):
-        x, weight = ctx.saved_tensors
-        grad_x = grad_w = None
-        if ctx.needs_input_grad[1]:
-            grad_w = torch.ops.aten.convolution_backward(
-                grad, x, weight, None, [2, 2], [0, 0], [1, 1], False, [0, 0], 1,
-                [False, True, False],
-            )[1]
-        if ctx.needs_input_grad[0]:
-            sub = x[:, :, ::2, ::2]
-            grad_sub = torch.ops.aten.convolution_backward(
-                grad.contiguous(), sub, weight, None, [1, 1], [0, 0], [1, 1], False, [0, 0], 1,
-                [True, False, False],
-            )[0]
-            grad_x = grad_sub.new_zeros(x.shape)
-            grad_x[:, :, ::2, ::2] = grad_sub
-        return grad_x, grad_w
-
-
-def stride2_pointwise_conv(x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-    """:class:`_Stride2PointwiseConv` when a gradient is needed, else ``F.conv2d``."""
-    if torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad):
-        return _Stride2PointwiseConv.apply(x, weight)
-    return F.conv2d(x, weight, stride=2)
+def _stride2_pointwise_input_grad(grad: torch.Tensor, x: torch.Tensor,
+                                  weight: torch.Tensor) -> torch.Tensor:
+    """``d conv2d(x, weight, stride=2) / dx`` applied to ``grad`` (a 1 x 1 ``weight``): a 1 x 1
+    stride-1 convolution backward on the stride-2 positions only, scattered into zeros (the stock
+    kernel works on the full-resolution grid)."""
+    grad_sub = torch.ops.aten.convolution_backward(
+        grad, x[:, :, ::2, ::2], weight, None, [1, 1], [0, 0], [1, 1], False, [0, 0], 1,
+        [True, False, False],
+    )[0]
+    grad_x = grad_sub.new_zeros(x.shape)
+    grad_x[:, :, ::2, ::2] = grad_sub
+    return grad_x
 
 
 def _stride2_conv3x3_input_grad(grad: torch.Tensor, weight: torch.Tensor, shape) -> torch.Tensor:
@@ -231,38 +202,55 @@ def _stride2_conv3x3_input_grad(grad: torch.Tensor, weight: torch.Tensor, shape)
     return out[:, :, :h, :w]
 
 
-class _Stride2Conv3x3(torch.autograd.Function):
-    """``F.conv2d(x, weight, stride=2, padding=1)`` for a 3 x 3 ``weight`` (no bias).
+class _Stride2Conv(torch.autograd.Function):
+    """``F.conv2d(x, weight, stride=2, padding=padding)`` without bias, for a 1 x 1 ``weight``
+    (``padding`` 0) or a 3 x 3 one (``padding`` 1).
 
-    The forward and the weight gradient are the stock kernels (the same bits); the input gradient,
-    whose stock CPU kernel is 2-3x slower than the forward, is computed by
-    :func:`_stride2_conv3x3_input_grad` (equal to float32 rounding, ``tests/test_fast_paths.py``).
+    The forward and the weight gradient are the stock kernels (the same bits). The stock CPU
+    kernel of the input gradient is 2-4x slower than the forward; here it is
+    :func:`_stride2_pointwise_input_grad` or :func:`_stride2_conv3x3_input_grad`, equal to the
+    stock one to float32 rounding (``tests/test_fast_paths.py``).
     """
 
     @staticmethod
-    def forward(ctx, x, weight):
+    def forward(ctx, x, weight, padding):
         ctx.save_for_backward(x, weight)
-        return F.conv2d(x, weight, stride=2, padding=1)
+        ctx.padding = padding
+        return F.conv2d(x, weight, stride=2, padding=padding)
 
     @staticmethod
     def backward(ctx, grad):
         x, weight = ctx.saved_tensors
+        p = ctx.padding
+        grad = grad.contiguous()
         grad_x = grad_w = None
         if ctx.needs_input_grad[1]:
             grad_w = torch.ops.aten.convolution_backward(
-                grad, x, weight, None, [2, 2], [1, 1], [1, 1], False, [0, 0], 1,
+                grad, x, weight, None, [2, 2], [p, p], [1, 1], False, [0, 0], 1,
                 [False, True, False],
             )[1]
         if ctx.needs_input_grad[0]:
-            grad_x = _stride2_conv3x3_input_grad(grad.contiguous(), weight, x.shape)
-        return grad_x, grad_w
+            grad_x = (_stride2_pointwise_input_grad(grad, x, weight) if p == 0
+                      else _stride2_conv3x3_input_grad(grad, weight, x.shape))
+        return grad_x, grad_w, None
+
+
+def _stride2(x: torch.Tensor, weight: torch.Tensor, padding: int) -> torch.Tensor:
+    """:class:`_Stride2Conv` when a gradient is needed, else ``F.conv2d``."""
+    if torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad):
+        return _Stride2Conv.apply(x, weight, padding)
+    return F.conv2d(x, weight, stride=2, padding=padding)
+
+
+def stride2_pointwise_conv(x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """``F.conv2d(x, weight, stride=2)`` (1 x 1 ``weight``) with the faster input gradient."""
+    return _stride2(x, weight, 0)
 
 
 def stride2_conv3x3(x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-    """:class:`_Stride2Conv3x3` when a gradient is needed, else ``F.conv2d``."""
-    if torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad):
-        return _Stride2Conv3x3.apply(x, weight)
-    return F.conv2d(x, weight, stride=2, padding=1)
+    """``F.conv2d(x, weight, stride=2, padding=1)`` (3 x 3 ``weight``) with the faster input
+    gradient."""
+    return _stride2(x, weight, 1)
 
 
 def _run_block(stack: nn.Module, x: torch.Tensor, fast: bool) -> torch.Tensor:
