@@ -8,7 +8,11 @@
 * KBNet: the doubling sparse-to-dense pools equal ``max_pool2d`` bit for bit; the stride-2
   convolutions with the faster input gradient (``fast_backward``) have the stock forward and
   weight gradient bit for bit and the stock input gradient to float32 rounding, alone and in a
-  whole training step of the model.
+  whole training step of the model; the decoder's up-sampling and convolution at the low
+  resolution (``fast_decoder``) and the KB blocks' fused convolution on the even pixels
+  (``fast_fused``) equal the stock paths to float32 rounding, forward and gradients, alone (odd
+  sizes included, and a decoder block whose size is not doubled falls back) and in whole
+  training steps, each option alone and all three together.
 """
 
 from __future__ import annotations
@@ -184,3 +188,120 @@ def test_kbnet_fast_backward_step_equals_the_stock_backward(setting):
         scale = float(g2[name].abs().max())
         torch.testing.assert_close(g1[name], g2[name], rtol=1e-4, atol=1e-5 * scale + 1e-12,
                                    msg=lambda m, n=name: f"{n}: {m}")
+
+
+@pytest.mark.parametrize("shape", [(2, 16, 13, 16), (1, 5, 7, 9), (2, 3, 1, 1)])
+def test_kbnet_upsample2x_conv3x3_equals_the_stock_path(shape):
+    """The decoder's up-sampling and first convolution at the low resolution (``fast_decoder``):
+    forward and both gradients equal nearest 2x up-sampling then a 3x3 convolution to float32
+    rounding."""
+    from uncle_bench_plugins.models.kbnet import upsample2x_conv3x3
+
+    g = torch.Generator().manual_seed(5)
+    x = torch.randn(shape, generator=g, requires_grad=True)
+    weight = torch.randn(6, shape[1], 3, 3, generator=g, requires_grad=True)
+
+    def stock(a, w):
+        up = torch.nn.functional.interpolate(a, scale_factor=2, mode="nearest")
+        return torch.nn.functional.conv2d(up, w, padding=1)
+
+    out, gx, gw = _out_and_grads(upsample2x_conv3x3, x, weight, 6)
+    ref_out, ref_gx, ref_gw = _out_and_grads(stock, x, weight, 6)
+    assert out.shape == ref_out.shape == (shape[0], 6, 2 * shape[2], 2 * shape[3])
+    for got, ref in ((out, ref_out), (gx, ref_gx), (gw, ref_gw)):
+        assert float(ref.abs().max()) > 0
+        torch.testing.assert_close(got, ref, rtol=1e-5, atol=1e-5 * float(ref.abs().max()))
+
+
+def _kbnet_step(setting, batch, **options):
+    """Loss, depth and parameter gradients of one training step of a seeded KBNet."""
+    from uncle_bench.ops.losses import LossWeights, unsupervised_loss
+    from uncle_bench_plugins.models import build_kbnet
+
+    torch.manual_seed(0)
+    model = build_kbnet(setting, **options)
+    model.train()
+    total, _, depth = unsupervised_loss(model, batch, LossWeights(variant="official"))
+    total.backward()
+    return total.detach(), depth.detach(), {
+        n: p.grad for n, p in model.named_parameters() if p.grad is not None}
+
+
+@pytest.mark.parametrize("shape", [(2, 13, 9), (1, 8, 12)])
+@pytest.mark.parametrize("first", [True, False])
+def test_kbnet_fast_fused_block_equals_the_stock_block(shape, first):
+    """A KB block with ``fast_fused`` (the fused 1x1 stride-2 convolution and the depth projection
+    on the even pixels only) against the stock block, odd and even sizes, with and without the
+    previous fused features: the three outputs and the gradients of every input and weight equal
+    to float32 rounding."""
+    from uncle_bench_plugins.models.kbnet import CalibratedBackprojectionBlock
+
+    n, h, w = shape
+    g = torch.Generator().manual_seed(8)
+    torch.manual_seed(0)
+    block = CalibratedBackprojectionBlock(6, 5, 6 if first else 10, 7, 9, 11)
+    inputs = [torch.randn(n, 6, h, w, generator=g), torch.randn(n, 5, h, w, generator=g),
+              torch.randn(n, 3, h, w, generator=g),
+              None if first else torch.randn(n, 4, h, w, generator=g)]
+    for t in inputs:
+        if t is not None:
+            t.requires_grad_(True)
+    results = []
+    for fast in (True, False):
+        outs = block(*inputs, fast_fused=fast)
+        seeds = [torch.randn(o.shape, generator=torch.Generator().manual_seed(i))
+                 for i, o in enumerate(outs)]
+        wrt = [t for t in inputs if t is not None] + list(block.parameters())
+        grads = torch.autograd.grad(outs, wrt, seeds, allow_unused=True)
+        results.append(([o.detach() for o in outs], grads))
+    (o1, g1), (o2, g2) = results
+    assert o1[2].shape == o2[2].shape == (n, 11, (h + 1) // 2, (w + 1) // 2)
+    for got, ref in zip(o1 + list(g1), o2 + list(g2)):
+        assert (got is None) == (ref is None)
+        if ref is not None:
+            torch.testing.assert_close(got, ref, rtol=1e-5, atol=1e-5 * float(ref.abs().max()))
+    assert all(float(gr.abs().max()) > 0 for gr in g2[:3])  # image, depth, coordinates
+
+
+@pytest.mark.parametrize("setting", ["indoor", "outdoor"])
+@pytest.mark.parametrize("options", [{"fast_decoder": True}, {"fast_fused": True},
+                                     {"fast_decoder": True, "fast_backward": True,
+                                      "fast_fused": True}])
+def test_kbnet_fast_decoder_and_fused_steps_equal_the_default(setting, options):
+    """A whole training step with ``fast_decoder`` or ``fast_fused`` (alone, and with each other
+    and ``fast_backward``) against the default: loss, depth and every gradient equal to float32
+    rounding."""
+    from tests.test_official_losses import make_batch
+
+    batch = make_batch(setting, masked=False)
+    t1, d1, g1 = _kbnet_step(setting, batch, **options)
+    t2, d2, g2 = _kbnet_step(setting, batch)
+    torch.testing.assert_close(t1, t2, rtol=1e-5, atol=0)
+    torch.testing.assert_close(d1, d2, rtol=1e-5, atol=1e-6 * float(d2.abs().max()))
+    assert set(g1) == set(g2) and len(g1) > 50
+    for name in g2:
+        scale = float(g2[name].abs().max())
+        torch.testing.assert_close(g1[name], g2[name], rtol=1e-4, atol=1e-5 * scale + 1e-12,
+                                   msg=lambda m, n=name: f"{n}: {m}")
+
+
+def test_kbnet_fast_decoder_falls_back_where_the_size_is_not_doubled():
+    """At 48 x 64 the deepest features are 2 x 2 and the next level 3 x 4 (not twice as tall):
+    that block up-samples with ``F.interpolate``, the others at the low resolution; the depth
+    equals the default's to float32 rounding."""
+    from uncle_bench_plugins.models import build_kbnet
+
+    g = torch.Generator().manual_seed(7)
+    n, h, w = 2, 48, 64
+    image = torch.rand(n, 3, h, w, generator=g)
+    sparse = torch.where(torch.rand(n, 1, h, w, generator=g) < 0.05,
+                         torch.rand(n, 1, h, w, generator=g) * 8.0 + 0.2, torch.zeros(n, 1, h, w))
+    k = torch.tensor([[0.8 * w, 0.0, w / 2], [0.0, 0.8 * w, h / 2], [0.0, 0.0, 1.0]]).repeat(n, 1, 1)
+    depths = []
+    for fast in (True, False):
+        torch.manual_seed(0)
+        model = build_kbnet("indoor", fast_decoder=fast).eval()
+        with torch.no_grad():
+            depths.append(model.forward_depth(image, sparse, (sparse > 0).float(), k))
+    torch.testing.assert_close(depths[0], depths[1], rtol=1e-5, atol=1e-6 * float(depths[1].max()))
+    assert float(depths[1].std()) > 0

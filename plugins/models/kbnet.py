@@ -31,7 +31,7 @@ Every official checkpoint was trained that way, so the default ``"official"`` re
 ``"exact"`` scales ``K`` by each level's true size ratio (``(w_l/w_0, h_l/h_0)`` on fx, cx and
 fy, cy), which is what the paper describes.
 
-Speed (CPU), with the forward unchanged bit for bit (the official function):
+Speed (CPU); by default the forward is the official function's bit for bit:
 
 * the sparse-to-dense pools are computed separably with shared doubling maxima
   (:func:`max_pools_same`; max is exact, so the values are ``max_pool2d``'s);
@@ -42,7 +42,22 @@ Speed (CPU), with the forward unchanged bit for bit (the official function):
   slower than its forward. Those input gradients equal the stock ones to float32 rounding (not
   bit for bit), and training amplifies rounding, so a run with it does not reproduce a run
   without it (in the smoke run the stage-1 errors moved by 0.1-1.6 %, later ones more); hence
-  opt-in (``--set model.options.fast_backward=true``).
+  opt-in (``--set model.options.fast_backward=true``);
+* ``fast_decoder`` (option, default off): each decoder block's nearest 2x up-sampling and first
+  3x3 convolution are one 2x2 convolution per output parity at the low resolution
+  (:func:`upsample2x_conv3x3`: 16 products per low-resolution pixel instead of 36, forward and
+  backward, and no up-sampled copy); a block whose target is not exactly twice its input (the
+  deepest one at 48 x 64) up-samples as before;
+* ``fast_fused`` (option, default off): the KB blocks' fused 1x1 stride-2 convolution reads only
+  the even pixels, so the projection ``proj(depth)``, its product with the coordinates and the
+  concatenation are built at the low resolution, then a 1x1 stride-1 convolution (the stock
+  stride-2 kernel reorders the whole full-resolution input first: the first block's 51 -> 48
+  forward at 416 x 512, batch 2, 1 thread took 0.18 CPU-s, on the even pixels 0.04).
+
+``fast_decoder`` and ``fast_fused`` change the order of float32 additions (kernel sums; another
+convolution kernel), so their forward equals the default's to float32 rounding, not bit for bit,
+and like ``fast_backward`` they are opt-in (``tests/test_fast_paths.py`` checks forward and
+gradients against the stock paths).
 
 Official loss (:attr:`KBNetModel.official_loss`, ``loss.variant = "official"``): KBNet's
 ``losses.py`` computes SSIM without padding and resizes its (H-2) x (W-2) map back to H x W with
@@ -109,6 +124,20 @@ class KBNetOptions(ModelOptions):
         "faster kernels of kbnet.py (same forward and weight gradients; input gradients equal "
         "to float32 rounding, so trained weights differ from the default's); false: the stock "
         "backward",
+    )
+    fast_decoder: bool = Field(
+        default=False,
+        description="compute each decoder block's nearest 2x up-sampling and 3x3 convolution as "
+        "one 2x2 convolution per output parity at the low resolution (4/9 of the products; equal "
+        "to float32 rounding, not bit for bit, so trained weights differ from the default's); "
+        "false: up-sample, then convolve",
+    )
+    fast_fused: bool = Field(
+        default=False,
+        description="compute each KB block's fused 1x1 stride-2 convolution, and the 1x1 depth "
+        "projection feeding it, on the stride-2 pixels only (the concatenation is built at the "
+        "low resolution; the stock kernel reads the whole grid; equal to float32 rounding, not "
+        "bit for bit, so trained weights differ from the default's); false: the stock path",
     )
     min_pool_sizes: list[int] | None = Field(default=None, description="override min pool sizes")
     max_pool_sizes: list[int] | None = Field(default=None, description="override max pool sizes")
@@ -272,6 +301,88 @@ def _run_block(stack: nn.Module, x: torch.Tensor, fast: bool) -> torch.Tensor:
     return x
 
 
+#: ``_PARITY_TAPS[a, p, k]``: which 3 x 3 kernel rows ``k`` fall on low-resolution row ``p`` of
+#: the 2 x 2 window of an output row of parity ``a`` after a nearest 2x up-sampling
+_PARITY_TAPS = ((((1.0, 0.0, 0.0), (0.0, 1.0, 1.0))), (((1.0, 1.0, 0.0), (0.0, 0.0, 1.0))))
+
+
+def upsample2x_conv3x3(x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """``F.conv2d(F.interpolate(x, scale_factor=2, mode="nearest"), weight, padding=1)`` (a 3 x 3
+    ``weight``, no bias), computed at the low resolution.
+
+    After the up-sampling, output row ``2i`` reads low-resolution rows ``i - 1`` (kernel row 0)
+    and ``i`` (kernel rows 1 + 2), row ``2i + 1`` rows ``i`` (kernel rows 0 + 1) and ``i + 1``
+    (kernel row 2); likewise for columns. So the four output parities are four 2 x 2
+    convolutions of ``x`` (one convolution with ``4 C_out`` channels, padding 1, whose windows
+    start one row / column later for the odd parities): 16 products per low-resolution pixel
+    instead of 36, and no up-sampled copy of ``x``. Autograd passes the gradient back through the
+    kernel sums to ``weight``. Equal to the stock path to float32 rounding (the kernel sums
+    change the order of the additions; ``tests/test_fast_paths.py``).
+    """
+    n, _, h, w = x.shape
+    c_out = weight.shape[0]
+    taps = weight.new_tensor(_PARITY_TAPS)
+    kernel = torch.einsum("aph,bqw,oihw->oabipq", taps, taps, weight)
+    y = F.conv2d(x, kernel.reshape(4 * c_out, weight.shape[1], 2, 2), padding=1)
+    return _ParityInterleave.apply(y.view(n, c_out, 2, 2, h + 1, w + 1))
+
+
+class _ParityInterleave(torch.autograd.Function):
+    """``(N, C, 2, 2, H + 1, W + 1) -> (N, C, 2H, 2W)``: output pixel ``(2i + a, 2j + b)`` is
+    input ``[:, :, a, b, i + a, j + b]`` (one strided copy per parity; the backward writes the
+    gradient back into one zero tensor, where autograd of the slices would make four)."""
+
+    @staticmethod
+    def forward(ctx, y):
+        n, c, _, _, h1, w1 = y.shape
+        h, w = h1 - 1, w1 - 1
+        ctx.shape = y.shape
+        out = y.new_empty(n, c, 2 * h, 2 * w)
+        parities = out.view(n, c, h, 2, w, 2)
+        for a in (0, 1):
+            for b in (0, 1):
+                parities[:, :, :, a, :, b] = y[:, :, a, b, a:a + h, b:b + w]
+        return out
+
+    @staticmethod
+    def backward(ctx, grad):
+        n, c, _, _, h1, w1 = ctx.shape
+        h, w = h1 - 1, w1 - 1
+        grad = grad.reshape(n, c, h, 2, w, 2)
+        grad_y = grad.new_zeros(ctx.shape)
+        for a in (0, 1):
+            for b in (0, 1):
+                grad_y[:, :, a, b, a:a + h, b:b + w] = grad[:, :, :, a, :, b]
+        return grad_y
+
+
+def _decode(decoder: MultiScaleDecoder, latent: torch.Tensor, skips: Sequence[torch.Tensor],
+            size: Sequence[int], fast: bool) -> torch.Tensor:
+    """``decoder(latent, skips, size)`` (KBNet's: four skips, the last block up-samples to
+    ``size``); with ``fast`` each block whose target is exactly twice its input uses
+    :func:`upsample2x_conv3x3` for its up-sampling and first convolution."""
+    if not fast:
+        return decoder(latent, skips, size)
+    if decoder.full_resolution_skip or len(skips) != 4:
+        raise ValueError("the fast KBNet decoder expects four skips and no full-resolution skip")
+    x = latent
+    for i, block in enumerate(decoder.blocks):
+        skip = skips[3 - i] if i < 4 else None
+        target = tuple(skip.shape[-2:]) if skip is not None else (int(size[0]), int(size[1]))
+        up = block.up
+        if (target == (2 * x.shape[-2], 2 * x.shape[-1]) and up.bn is None
+                and up.conv.kernel_size == (3, 3) and up.conv.padding == (1, 1)
+                and up.conv.stride == (1, 1) and up.conv.bias is None):
+            x = upsample2x_conv3x3(x, up.conv.weight)
+            x = up.act(x) if up.act is not None else x
+        else:
+            x = up(F.interpolate(x, size=target, mode="nearest"))
+        if skip is not None:
+            x = torch.cat([x, skip], dim=1)
+        x = block.fuse(x)
+    return decoder.head(x)
+
+
 class SparseToDensePool(nn.Module):
     """Min/max pools of the depth channel, 1x1 ``mix`` convs, concat input, 3x3 ``fuse`` conv."""
 
@@ -327,12 +438,25 @@ class CalibratedBackprojectionBlock(nn.Module):
         self.fuse_conv = ConvBlock(in_fused + 3, out_fused, 1, 2, "leaky_relu")
 
     def forward(self, image, depth, coordinates, fused=None, need_image: bool = True,
-                fast_backward: bool = False):
+                fast_backward: bool = False, fast_fused: bool = False):
         # The last KB block's image output feeds nothing (level 5 reads the fused features): its
         # convolution exists (and is counted) as in the official code, but is not evaluated.
         image_out = _run_block(self.image_conv, image, fast_backward) if need_image else None
         depth_out = _run_block(self.depth_conv, torch.cat([depth, coordinates], dim=1),
                                fast_backward)
+        conv = self.fuse_conv.conv
+        if (fast_fused and self.fuse_conv.bn is None and conv.kernel_size == (1, 1)
+                and conv.stride == (2, 2) and conv.padding == (0, 0) and conv.bias is None):
+            # a 1x1 stride-2 convolution reads only the even pixels, and the projection and the
+            # product with the coordinates are per pixel: subsample first
+            def even(t):
+                return t[:, :, ::2, ::2]
+
+            xyz = even(coordinates) * self.proj(even(depth))
+            parts = [even(image), xyz] if fused is None else [even(image), xyz, even(fused)]
+            out = F.conv2d(torch.cat(parts, dim=1), conv.weight)
+            act = self.fuse_conv.act
+            return image_out, depth_out, act(out) if act is not None else out
         xyz = coordinates * self.proj(depth)
         parts = [image, xyz] if fused is None else [image, xyz, fused]
         return image_out, depth_out, _run_block(self.fuse_conv, torch.cat(parts, dim=1),
@@ -371,9 +495,11 @@ class KBNetEncoder(nn.Module):
         depth_filters: Sequence[int] = DEPTH_FILTERS,
         intrinsics_scaling: IntrinsicsScaling = "official",
         fast_backward: bool = False,
+        fast_fused: bool = False,
     ):
         super().__init__()
         self.fast_backward = bool(fast_backward)
+        self.fast_fused = bool(fast_fused)
         if intrinsics_scaling not in ("official", "exact"):
             raise ValueError(
                 f"intrinsics_scaling must be 'official' or 'exact', got {intrinsics_scaling!r}"
@@ -421,7 +547,7 @@ class KBNetEncoder(nn.Module):
             coordinates = _camera_coordinates(k, height, width)
             image, depth, fused = block(
                 image, depth, coordinates, fused, need_image=level < KB_LEVELS - 1,
-                fast_backward=self.fast_backward,
+                fast_backward=self.fast_backward, fast_fused=self.fast_fused,
             )
             skips.append(torch.cat([fused, depth], dim=1))
         fast = self.fast_backward
@@ -443,13 +569,17 @@ class KBNetNet(nn.Module):
         max_pool_sizes: Sequence[int],
         intrinsics_scaling: IntrinsicsScaling = "official",
         fast_backward: bool = False,
+        fast_decoder: bool = False,
+        fast_fused: bool = False,
     ):
         super().__init__()
+        self.fast_decoder = bool(fast_decoder)
         self.min_depth = float(min_depth)
         self.max_depth = float(max_depth)
         self.sparse_to_dense_pool = SparseToDensePool(2, min_pool_sizes, max_pool_sizes)
         self.encoder = KBNetEncoder(
-            intrinsics_scaling=intrinsics_scaling, fast_backward=fast_backward
+            intrinsics_scaling=intrinsics_scaling, fast_backward=fast_backward,
+            fast_fused=fast_fused,
         )
         fused = [i + d for i, d in zip(IMAGE_FILTERS, DEPTH_FILTERS)]
         skips = list(fused[:-1][::-1]) + [0]
@@ -459,7 +589,8 @@ class KBNetNet(nn.Module):
         sparse_depth = torch.clamp(sparse_depth, max=self.max_depth)
         depth = self.sparse_to_dense_pool(torch.cat([sparse_depth, validity], dim=1))
         latent, skips = self.encoder(image, depth, intrinsics)
-        s = torch.sigmoid(self.decoder(latent, skips, depth.shape[-2:]))
+        s = torch.sigmoid(_decode(self.decoder, latent, skips, depth.shape[-2:],
+                                  self.fast_decoder))
         return inverse_depth_to_depth(s, self.min_depth, self.max_depth)
 
 
@@ -543,6 +674,8 @@ class KBNetModel(PaperModel):
             self.max_pool_sizes,
             options.intrinsics_scaling,
             options.fast_backward,
+            options.fast_decoder,
+            options.fast_fused,
         )
         self.pose_net = ResNetPoseNet(rotation="axis", activation="relu")
         self.official_parameters = {
@@ -576,6 +709,8 @@ class KBNetModel(PaperModel):
             "backprojection_levels": list(range(KB_LEVELS)),
             "intrinsics_scaling": self.options.intrinsics_scaling,
             "fast_backward": self.options.fast_backward,
+            "fast_decoder": self.options.fast_decoder,
+            "fast_fused": self.options.fast_fused,
             "outlier_removal": {"kernel_size": 7, "threshold": 1.5, "applied_to": "validity input"},
             "output": "sigmoid, inverse depth",
             "pose": {"encoder": "resnet18", "rotation": "axis", "activation": "relu"},
