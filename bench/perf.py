@@ -30,6 +30,8 @@ with each section: compare figures only within one run of this script.
 
     python bench/perf.py                                   # all but the quick runs
     python bench/perf.py --sections step,infer --rows indoor,outdoor --models kbnet
+    python bench/perf.py --sections step --rows indoor --models kbnet \
+        --model-option fast_backward=true --model-option kbnet:fast_decoder=true
     python bench/perf.py --sections fisher --fisher-samples 64 --threads 2
     python bench/perf.py --sections quick --quick-strategies ewc
 """
@@ -117,7 +119,28 @@ def _load() -> str:
 # --------------------------------------------------------------------------------------------
 
 
-def _build(name: str, setting: str):
+def parse_model_options(items: list[str], models: list[str]) -> dict[str, dict]:
+    """``["[MODEL:]KEY=VALUE", ...]`` -> ``{model: {KEY: value}}`` for each of ``models``
+    (values read as YAML: ``true``, ``3``, ``[5, 7]``); without ``MODEL:`` an option goes to
+    every model of ``--models`` (the model's options class rejects a key it does not know)."""
+    import yaml
+
+    options: dict[str, dict] = {m: {} for m in models}
+    for item in items:
+        target, colon, rest = item.partition(":")
+        if not colon or "=" in target:
+            target, rest = None, item
+        key, sep, value = rest.partition("=")
+        if not sep or not key.strip():
+            raise SystemExit(f"--model-option {item!r}: expected [MODEL:]KEY=VALUE")
+        if target is not None and target not in options:
+            raise SystemExit(f"--model-option {item!r}: model {target!r} is not in --models {models}")
+        for m in [target] if target is not None else models:
+            options[m][key.strip()] = yaml.safe_load(value)
+    return options
+
+
+def _build(name: str, setting: str, options: dict | None = None):
     from uncle_bench_plugins.models import build_fusionnet, build_kbnet, build_voiced
     from uncle_bench_plugins.models.scaffold_unet import build_scaffold_unet
 
@@ -126,18 +149,19 @@ def _build(name: str, setting: str):
     torch.manual_seed(0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return builders[name](setting)
+        return builders[name](setting, **(options or {}))
 
 
 def bench_step_infer(name: str, row: str, batch: int, args, device, peak: tuple | None,
-                     sections) -> dict:
+                     sections, options: dict | None = None) -> dict:
     from uncle_bench.ops.losses import LossWeights, unsupervised_loss
 
     bm = _bench_models()
     setting, height, width, _paper_batch, points = bm.ROWS[row]
-    model = _build(name, setting).to(device)
+    model = _build(name, setting, options).to(device)
     data = bm.make_batch(setting, height, width, batch, points, device, seed=0)
-    out: dict[str, Any] = {"model": name, "row": row, "size": f"{height}x{width}", "batch": batch}
+    out: dict[str, Any] = {"model": name, "row": row, "size": f"{height}x{width}", "batch": batch,
+                           "options": dict(options or {})}
     if "step" in sections:
         model.train()
         opt = torch.optim.Adam([{"params": model.depth_parameters()},
@@ -306,17 +330,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--eval-samples", type=int, default=32)
     ap.add_argument("--quick-strategies", default="finetune,ewc")
     ap.add_argument("--json", type=Path, default=None, help="also write the results as JSON")
+    ap.add_argument("--model-option", action="append", default=[], metavar="[MODEL:]KEY=VALUE",
+                    help="a model option for the step/infer rows (repeatable; YAML value), for "
+                    "every model of --models or only MODEL's, e.g. kbnet:fast_backward=true")
     args = ap.parse_args(argv)
 
     sections = [s.strip() for s in args.sections.split(",") if s.strip()]
     bad = [s for s in sections if s not in SECTIONS]
     if bad:
         raise SystemExit(f"unknown sections {bad}; known: {SECTIONS}")
+    models = [m.strip() for m in args.models.split(",") if m.strip()]
+    model_options = parse_model_options(args.model_option, models)
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     if args.threads:
         torch.set_num_threads(args.threads)
     print(f"device {device}, torch {torch.__version__}, threads {torch.get_num_threads()}, "
-          f"repeats {args.repeats} after {args.warmup} warm-up, {_load()}", flush=True)
+          f"repeats {args.repeats} after {args.warmup} warm-up, {_load()}"
+          + (f", model options {model_options}" if args.model_option else ""), flush=True)
     results: dict[str, Any] = {"device": str(device), "threads": torch.get_num_threads()}
     peak = None
     if "peak" in sections:
@@ -342,8 +372,9 @@ def main(argv: list[str] | None = None) -> int:
                     batch = int(args.batch or 2)
             else:
                 batch = paper_batch
-            for name in [m.strip() for m in args.models.split(",") if m.strip()]:
-                r = bench_step_infer(name, row, batch, args, device, peak, sections)
+            for name in models:
+                r = bench_step_infer(name, row, batch, args, device, peak, sections,
+                                     model_options[name])
                 results["models"].append(r)
                 st = r.get("step", {})
                 print(f"{name:<14}{row:<18}{r['size']:>9}{batch:>3}"
