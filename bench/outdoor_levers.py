@@ -75,12 +75,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--smoothness", default="metric",
                     choices=["metric", "mean_normalised", "mean_normalised_inverse"])
     ap.add_argument("--w", type=float, default=0.1, help="smoothness weight")
+    ap.add_argument("--order", type=int, default=1, choices=[1, 2], help="smoothness order")
+    ap.add_argument("--out-of-view", default="border", choices=["border", "mask"])
     ap.add_argument("--steps", type=int, default=150)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--ntrain", type=int, default=96)
     ap.add_argument("--neval", type=int, default=32)
     ap.add_argument("--root", default=None, help="data folder (default: a fresh temporary one)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--model-option", default="{}", help="scaffold-unet options (JSON)")
     a = ap.parse_args(argv)
     torch.set_num_threads(int(os.environ.get("THREADS", "1")))
 
@@ -95,7 +98,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{np.median(gt[gt > 0]):.1f} m")
     registry = load_registry()
     depth_range = registry.model("scaffold-unet")(ad.setting).prediction_range
-    weights = LossWeights(w_smoothness=a.w, smoothness=a.smoothness)
+    weights = LossWeights(w_smoothness=a.w, smoothness=a.smoothness, out_of_view=a.out_of_view,
+                          smoothness_order=a.order)
     losses = feasibility.probe_losses(ad, weights, depth_range)
     for label in ("truth", "scaffold", "collapsed"):
         terms = "  ".join(f"{k} {v:.4f}" for k, v in losses[label].items() if k != "total")
@@ -103,8 +107,9 @@ def main(argv: list[str] | None = None) -> int:
     if a.steps <= 0:
         return 0
     torch.manual_seed(a.seed)
-    untrained = registry.model("scaffold-unet")(ad.setting).eval()
-    model = registry.model("scaffold-unet")(ad.setting)
+    mopts = json.loads(a.model_option)
+    untrained = registry.model("scaffold-unet")(ad.setting, **mopts).eval()
+    model = registry.model("scaffold-unet")(ad.setting, **mopts)
     optimizer = torch.optim.Adam(model.parameters(), lr=a.lr)
     stream = iter(BatchStream(ad, 8, a.seed, 1, None))
     before = evaluate(untrained, ad, batch_size=8)
@@ -123,6 +128,11 @@ def main(argv: list[str] | None = None) -> int:
             model.train()
     model.eval()
     after = evaluate(model, ad, batch_size=8)
+    with torch.no_grad():
+        probe, _ = feasibility._triplets(ad, range(min(16, ad.num_train())))
+        total, terms, _ = unsupervised_loss(model, probe, weights, pose_source="dataset")
+    print(f"  loss trained   {float(total):.4f}  (" + "  ".join(
+        f"{k} {float(v):.4f}" for k, v in terms.items()) + ")")
     print(f"  {a.steps} steps ({time.perf_counter() - t0:.0f} s): MAE {before['mae']:.1f} -> "
           f"{after['mae']:.1f} mm (each quarter: {history}), RMSE {before['rmse']:.1f} -> "
           f"{after['rmse']:.1f} mm")

@@ -106,3 +106,84 @@ def test_the_quick_preset_keeps_the_indoor_loss_and_the_paper_preset_the_officia
     assert quick.for_setting("indoor").smoothness == "metric"
     paper = build_config(preset="paper", overrides={"model": "kbnet", "sequence": "kitti-waymo-vkitti"}).loss
     assert paper.for_setting("outdoor") == paper and paper.smoothness == "metric" and paper.variant == "official"
+
+
+# --------------------------------------------------------------------------------------------
+# Outdoor levers: second-order smoothness, out-of-view masking, scaffold-unet's residual taper
+# --------------------------------------------------------------------------------------------
+
+
+def test_second_order_smoothness_leaves_planes_free_and_penalises_kinks():
+    plain = torch.zeros(1, 3, 6, 8)
+    v, u = torch.meshgrid(torch.arange(6.0), torch.arange(8.0), indexing="ij")
+    plane = (0.25 * u + 0.5 * v + 1.0)[None, None]  # exact in float32
+    assert smoothness_loss(plane, plain, order=1) > 0.1
+    assert smoothness_loss(plane, plain, order=2) == 0
+    kink = plane.clone()
+    kink[..., 4:] += 2.0 * (u[:, 4:] - 3.0)  # slope changes at column 4
+    # one kink column of |2| per row, in 6 of the 6 x 6 second differences along x
+    assert torch.isclose(smoothness_loss(kink, plain, order=2), torch.tensor(2.0 * 6 / 36))
+    # an image edge at the kink frees it (both second differences that span it)
+    edge = plain.clone()
+    edge[..., 4:] = 1.0
+    freed = smoothness_loss(kink, edge, order=2)
+    assert torch.isclose(freed, torch.tensor(2.0 * 6 / 36 * float(torch.exp(torch.tensor(-1.0)))))
+    with pytest.raises(ValueError, match="order must be 1 or 2"):
+        smoothness_loss(plane, plain, order=3)
+
+
+def test_out_of_view_mask_drops_only_the_pixels_that_leave_the_source_frame():
+    n, h, w = 1, 12, 16
+    batch = _batch(n, h, w)
+    depth = torch.full((n, 1, h, w), 5.0, requires_grad=True)
+    # the source camera 1 m to the side: a shift of 10 * 1 / 5 = 2 pixels, so 2 columns leave
+    shift = torch.eye(4).expand(n, 4, 4).clone()
+    shift[:, 0, 3] = 1.0
+    batch = Batch(**{**batch.__dict__, "pose_prev": shift, "pose_next": shift})
+    border = LossWeights(w_color=1.0, w_structure=0.0, w_sparse_depth=0.0, w_smoothness=0.0)
+    masked = border.model_copy(update={"out_of_view": "mask"})
+    _, tb, _ = unsupervised_loss(FixedModel(depth, "outdoor"), batch, border, pose_source="dataset")
+    _, tm, _ = unsupervised_loss(FixedModel(depth, "outdoor"), batch, masked, pose_source="dataset")
+    from uncle_bench.ops.geometry import warp
+    from uncle_bench.ops.losses import color_loss
+    expected = 0
+    for source in (batch.prev, batch.next):
+        recon, inside = warp(source, depth, batch.intrinsics, shift)
+        assert 0 < float(inside.mean()) < 1
+        expected = expected + color_loss(batch.image, recon, inside)
+    assert torch.allclose(tm["color"], expected)
+    assert tm["color"] < tb["color"]
+    tm["color"].backward()  # the mask itself carries no gradient: only kept pixels pull depth
+    assert depth.grad is not None and torch.isfinite(depth.grad).all()
+    assert "out_of_view" not in border.model_dump() and masked.model_dump()["out_of_view"] == "mask"
+    with pytest.raises(ValidationError, match="out_of_view"):
+        LossWeights(out_of_view="clip")
+
+
+def test_residual_taper_scales_the_log_residual_beyond_its_depth():
+    from uncle_bench.api import load_registry
+
+    cls = load_registry().model("scaffold-unet")
+    torch.manual_seed(0)
+    plain, tapered = cls("outdoor"), cls("outdoor", residual_taper=20.0)
+    tapered.load_state_dict(plain.state_dict())
+    for model in (plain, tapered):
+        torch.nn.init.constant_(model.depth_net.head.bias, 0.1)  # r = 0.1 everywhere
+    image = torch.rand(1, 3, 16, 24)
+    sparse = torch.zeros(1, 1, 16, 24)
+    sparse[0, 0, 2, 2], sparse[0, 0, 13, 21] = 10.0, 40.0
+    validity = (sparse > 0).float()
+    K = torch.tensor([[[20.0, 0, 12], [0, 20.0, 8], [0, 0, 1]]])
+    scaffold = plain.scaffold(sparse)
+    with torch.no_grad():
+        a = plain.forward_depth(image, sparse, validity, K)
+        b = tapered.forward_depth(image, sparse, validity, K)
+    free = validity == 0
+    near, far = free & (scaffold <= 20.0), free & (scaffold > 20.0)
+    assert near.any() and far.any()
+    assert torch.allclose(a[near], b[near])
+    expected = scaffold * torch.exp(0.1 * (20.0 / scaffold) ** 2)
+    assert torch.allclose(b[far], expected[far], rtol=1e-5)
+    assert (b[far] < a[far]).all()
+    with pytest.raises(Exception, match="residual_taper"):
+        cls("outdoor", residual_taper=-1.0)

@@ -47,6 +47,12 @@ class ScaffoldUNetOptions(Options):
                                     description="lower output bound in m (default: the setting's)")
     max_depth: float | None = Field(default=None, gt=0,
                                     description="upper output bound in m (default: the setting's)")
+    residual_taper: float | None = Field(
+        default=None, gt=0,
+        description="metres: beyond this scaffold depth the log residual is scaled by "
+        "(taper / scaffold)^2, so the change the network can make falls off as the images' "
+        "depth sensitivity does (parallax ~ 1/depth^2); null: no taper",
+    )
     clamp_gradient: Literal["straight_through", "zero"] = Field(
         default="straight_through",
         description="gradient of the output clamp: identity (recoverable) or torch.clamp's (zero "
@@ -168,6 +174,8 @@ class ScaffoldUNet(DepthModel):
         scaffold = self.scaffold(sparse_depth.clamp(max=self.max_depth))
         depth_input = torch.cat([scaffold / self.max_depth, validity], dim=1)
         residual = self.depth_net(image, depth_input) * (1.0 - validity)
+        if self.options.residual_taper is not None:
+            residual = residual * (self.options.residual_taper / scaffold).clamp(max=1.0).square()
         depth = (scaffold * torch.exp(residual)).clamp(self.min_depth, self.max_depth)
         if self.options.clamp_gradient == "zero":
             return depth

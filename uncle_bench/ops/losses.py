@@ -186,21 +186,36 @@ def sparse_depth_loss(
     return (numerator / denominator).mean()
 
 
-def smoothness_loss(depth: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
+def smoothness_loss(depth: torch.Tensor, image: torch.Tensor, order: int = 1) -> torch.Tensor:
     """Edge-aware smoothness on metric depth (scalar, metres per pixel).
 
     ``mean(exp(-mean_c |dx I|) |dx d|) + mean(exp(-mean_c |dy I|) |dy d|)`` with forward
-    differences ``dx f = f[..., :, :-1] - f[..., :, 1:]`` (and likewise along y).
+    differences ``dx f = f[..., :, :-1] - f[..., :, 1:]`` (and likewise along y): the official
+    form (``order=1``). ``order=2`` penalises the second differences ``|dxx d|`` (``|dyy d|``)
+    instead, each weighted by ``exp(-max(|dx I|, |dx I|'))`` of the two image gradients it spans
+    (an image edge on either side frees it): a plane in the quantity smoothed (a road, in inverse
+    depth) costs nothing.
 
     Args:
         depth: ``d`` ``(N, 1, H, W)`` metres.
         image: ``I`` ``(N, C, H, W)`` in [0, 1].
+        order: 1 or 2.
     """
-    depth_dx = (depth[..., :, :-1] - depth[..., :, 1:]).abs()
-    depth_dy = (depth[..., :-1, :] - depth[..., 1:, :]).abs()
+    depth_dx = depth[..., :, :-1] - depth[..., :, 1:]
+    depth_dy = depth[..., :-1, :] - depth[..., 1:, :]
     image_dx = (image[..., :, :-1] - image[..., :, 1:]).abs().mean(dim=1, keepdim=True)
     image_dy = (image[..., :-1, :] - image[..., 1:, :]).abs().mean(dim=1, keepdim=True)
-    return (torch.exp(-image_dx) * depth_dx).mean() + (torch.exp(-image_dy) * depth_dy).mean()
+    if order == 1:
+        return (torch.exp(-image_dx) * depth_dx.abs()).mean() + (
+            torch.exp(-image_dy) * depth_dy.abs()
+        ).mean()
+    if order != 2:
+        raise ValueError(f"smoothness order must be 1 or 2, got {order!r}")
+    weight_x = torch.exp(-torch.maximum(image_dx[..., :, :-1], image_dx[..., :, 1:]))
+    weight_y = torch.exp(-torch.maximum(image_dy[..., :-1, :], image_dy[..., 1:, :]))
+    depth_dxx = (depth_dx[..., :, :-1] - depth_dx[..., :, 1:]).abs()
+    depth_dyy = (depth_dy[..., :-1, :] - depth_dy[..., 1:, :]).abs()
+    return (weight_x * depth_dxx).mean() + (weight_y * depth_dyy).mean()
 
 
 SmoothnessTarget = Literal["metric", "mean_normalised", "mean_normalised_inverse"]
@@ -281,6 +296,17 @@ class LossWeights(BaseModel):
         "sample's depth over its mean ('mean_normalised') or its inverse depth over the mean "
         "inverse depth ('mean_normalised_inverse', as Monodepth2)",
     )
+    smoothness_order: Literal[1, 2] = Field(
+        1,
+        description="1: first differences (official); 2: second differences, under which a plane "
+        "of the smoothed quantity is free (a road, in inverse depth)",
+    )
+    out_of_view: Literal["border", "mask"] = Field(
+        "border",
+        description="reprojections that leave the source frame: sampled from its 'border' "
+        "(official), or 'mask'ed out of the colour and structure terms (the mask is computed "
+        "without gradient, so depth is not pushed towards or away from the frame's edge)",
+    )
     per_setting: dict[Literal["indoor", "outdoor"], dict[str, Any]] = Field(
         default_factory=dict,
         description="values that replace the ones above for a model of that setting, e.g. "
@@ -317,7 +343,11 @@ class LossWeights(BaseModel):
         # this dump) are unchanged.
         data = handler(self)
         if isinstance(data, dict):
-            for key, default in (("variant", "unified"), ("smoothness", "metric"), ("per_setting", {})):
+            for key, default in (
+                ("variant", "unified"), ("smoothness", "metric"), ("smoothness_order", 1),
+                ("out_of_view", "border"),
+                ("per_setting", {}),
+            ):
                 if key in data and data[key] == default:
                     data.pop(key)
         return data
@@ -468,10 +498,14 @@ def unsupervised_loss(
     normalisation = variant.photometric_normalisation
     for i, source in enumerate((batch.prev, batch.next)):
         pose = model.forward_pose(image, source) if pose_source == "network" else given[i]
-        reconstruction, _ = warp(source, depth, batch.intrinsics, pose)
-        color = color + color_loss(image, reconstruction, image_weight, normalisation=normalisation)
+        reconstruction, inside = warp(source, depth, batch.intrinsics, pose)
+        weight = image_weight
+        if weights.out_of_view == "mask":
+            inside = inside.detach().to(image.dtype)
+            weight = inside if image_weight is None else image_weight * inside
+        color = color + color_loss(image, reconstruction, weight, normalisation=normalisation)
         structure = structure + structure_loss(
-            image, reconstruction, image_weight, padding=variant.ssim_padding,
+            image, reconstruction, weight, padding=variant.ssim_padding,
             normalisation=normalisation,
         )
 
@@ -489,7 +523,9 @@ def unsupervised_loss(
         "sparse_depth": weights.w_sparse_depth
         * sparse_depth_loss(depth, target, target_validity),
         "smoothness": weights.w_smoothness
-        * smoothness_loss(smoothness_target(depth, weights.smoothness), image),
+        * smoothness_loss(
+            smoothness_target(depth, weights.smoothness), image, order=weights.smoothness_order
+        ),
     }
     seen = batch
     if pose_source == "network" and (batch.pose_prev is not None or batch.pose_next is not None):
