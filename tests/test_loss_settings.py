@@ -165,7 +165,10 @@ def test_residual_taper_scales_the_log_residual_beyond_its_depth():
 
     cls = load_registry().model("scaffold-unet")
     torch.manual_seed(0)
-    plain, tapered = cls("outdoor"), cls("outdoor", residual_taper=20.0)
+    plain = cls("outdoor", residual_taper=0, residual_bound=0)
+    tapered = cls("outdoor", residual_taper=20.0, residual_bound=0)
+    assert cls("outdoor").residual_taper == 20.0 and cls("indoor").residual_taper is None
+    assert cls("outdoor", residual_taper=0).describe()["residual_taper"] is None
     tapered.load_state_dict(plain.state_dict())
     for model in (plain, tapered):
         torch.nn.init.constant_(model.depth_net.head.bias, 0.1)  # r = 0.1 everywhere
@@ -187,3 +190,27 @@ def test_residual_taper_scales_the_log_residual_beyond_its_depth():
     assert (b[far] < a[far]).all()
     with pytest.raises(Exception, match="residual_taper"):
         cls("outdoor", residual_taper=-1.0)
+
+
+def test_residual_bound_softly_limits_the_log_residual_outdoor_only():
+    from uncle_bench.api import load_registry
+
+    cls = load_registry().model("scaffold-unet")
+    assert cls("outdoor").residual_bound == 1.0 and cls("indoor").residual_bound is None
+    image = torch.rand(1, 3, 16, 24)
+    sparse = torch.zeros(1, 1, 16, 24)
+    sparse[0, 0, 2, 2], sparse[0, 0, 13, 21] = 3.0, 6.0
+    validity = (sparse > 0).float()
+    K = torch.tensor([[[20.0, 0, 12], [0, 20.0, 8], [0, 0, 1]]])
+    out = {}
+    for label, model in (("bounded", cls("outdoor", residual_taper=0)),
+                         ("free", cls("outdoor", residual_taper=0, residual_bound=0))):
+        torch.nn.init.constant_(model.depth_net.head.bias, 3.0)  # r = 3 everywhere
+        with torch.no_grad():
+            out[label] = model.forward_depth(image, sparse, validity, K)
+        scaffold = model.scaffold(sparse)
+    free = validity == 0
+    bounded = scaffold * torch.exp(torch.tanh(torch.tensor(3.0)))
+    assert torch.allclose(out["bounded"][free], bounded.clamp(max=100.0)[free], rtol=1e-5)
+    assert torch.allclose(out["free"][free], (scaffold * torch.exp(torch.tensor(3.0))).clamp(max=100.0)[free],
+                          rtol=1e-5)

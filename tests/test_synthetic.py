@@ -281,9 +281,10 @@ BANDS = {
     "synthetic-nyu_v2": ((2.6, 3.8), 5.6, (0.93, 0.995), (0.004, 0.008), ("abs", 0.0)),
     "synthetic-scannet": ((3.3, 4.7), 7.0, (0.9, 0.995), (0.0035, 0.0075), ("abs", 0.0)),
     "synthetic-void": ((1.2, 2.0), 3.6, (0.999, 1.0), (0.003, 0.007), ("rel", 0.05)),
-    "synthetic-kitti": ((5.0, 15.0), 80.0, (0.2, 0.45), (0.03, 0.06), ("abs", 0.1)),
-    "synthetic-vkitti": ((7.0, 25.0), 100.0, (0.55, 0.95), (0.025, 0.06), ("abs", 0.0)),
-    "synthetic-waymo": ((7.0, 25.0), 80.0, (0.2, 0.45), (0.03, 0.065), ("abs", 0.075)),
+    # outdoor scans 3x sparser than their ground truth (issue 12): 1.71 / 1.32 / 1.57 % at 384 / 64
+    "synthetic-kitti": ((5.0, 15.0), 80.0, (0.2, 0.45), (0.012, 0.022), ("abs", 0.1)),
+    "synthetic-vkitti": ((7.0, 25.0), 100.0, (0.55, 0.95), (0.009, 0.018), ("abs", 0.0)),
+    "synthetic-waymo": ((7.0, 25.0), 80.0, (0.2, 0.45), (0.011, 0.021), ("abs", 0.075)),
 }
 
 
@@ -399,8 +400,9 @@ def _feasibility():
 
 _SMOOTHNESS_BOUND = pytest.mark.xfail(
     strict=True,
-    reason="known limit (README, issue 12): the quick preset's w_smoothness 0.1 on metric depth up "
-    "to 100 m makes the scaffold score lower than the truth on the VKITTI and Waymo twins",
+    reason="known limit (README, issue 12): the quick preset's metric smoothness 0.1 charges the "
+    "true depth for its skyline (sky at 100 m), so the scaffold scores lower on the VKITTI and "
+    "Waymo twins; the normalised forms that fix it made training worse",
 )
 
 
@@ -441,7 +443,8 @@ def test_accumulated_ground_truth_keeps_its_own_line_spacing_under_a_sparser_sca
     spec = SPECS["synthetic-kitti"]
     K = spec.intrinsics(48, 160)
     depth = np.full((48, 160), 12.0, np.float32)
-    dense, sparse_scan = spec.lidar, dataclasses.replace(spec.lidar, row_px=4.4, gt_row_px=2.2)
+    # the shipped scan (6.6 px, ground truth 2.2 px) against one at the ground truth's spacing
+    sparse_scan, dense = spec.lidar, dataclasses.replace(spec.lidar, row_px=2.2, gt_row_px=None)
 
     def densities(lidar):
         rng = np.random.default_rng(0)
@@ -450,9 +453,9 @@ def test_accumulated_ground_truth_keeps_its_own_line_spacing_under_a_sparser_sca
         return float(np.mean(scan > 0)), float(np.mean(gt > 0))
 
     (scan_a, gt_a), (scan_b, gt_b) = densities(dense), densities(sparse_scan)
-    assert scan_b < 0.6 * scan_a  # half the lines
+    assert scan_b < 0.45 * scan_a  # a third of the lines
     assert gt_b > 0.85 * gt_a  # the ground truth keeps the 2.2-px sweeps
-    assert spec.lidar.gt_row_px is None  # the shipped twins are unchanged
+    assert (spec.lidar.row_px, spec.lidar.gt_row_px) == (6.6, 2.2)
 
 
 def test_a_street_that_ends_blocks_the_road_beyond_the_trajectory():

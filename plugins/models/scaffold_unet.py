@@ -10,7 +10,8 @@ output ``r`` is a log-scale residual:
 
 with ``v`` the validity map: the residual is zero at the measured points, so the sparse-depth
 L1 (whose per-point gradient dwarfs the per-pixel photometric one) does not pin it to zero
-everywhere.
+everywhere. Outdoor, ``r`` is first scaled by ``min(1, 20 m / scaffold)^2`` (``residual_taper``):
+the frames hardly constrain depth beyond ~20 m, and an untapered residual pushed it away there.
 
 The last layer starts at zero, so the untrained model *is* the linear interpolation and every
 stage is measured against that baseline (spec/synthetic-feasibility.md: learning from scratch at
@@ -38,6 +39,11 @@ from uncle_bench.api import DepthModel, Options, parse_options
 from uncle_bench.api.ops import pose_from_vector, scaffold_batch
 
 RANGES = {"indoor": (0.1, 8.0), "outdoor": (1.5, 100.0)}
+#: default ``residual_taper`` per setting (m; None = none): beyond ~20 m the outdoor twins' frames
+#: hardly constrain depth, and an untapered residual pushed the far field away (issue 12)
+TAPERS = {"indoor": None, "outdoor": 20.0}
+#: default ``residual_bound`` per setting (None = none)
+BOUNDS = {"indoor": None, "outdoor": 1.0}
 
 
 class ScaffoldUNetOptions(Options):
@@ -48,10 +54,16 @@ class ScaffoldUNetOptions(Options):
     max_depth: float | None = Field(default=None, gt=0,
                                     description="upper output bound in m (default: the setting's)")
     residual_taper: float | None = Field(
-        default=None, gt=0,
+        default=None, ge=0,
         description="metres: beyond this scaffold depth the log residual is scaled by "
         "(taper / scaffold)^2, so the change the network can make falls off as the images' "
-        "depth sensitivity does (parallax ~ 1/depth^2); null: no taper",
+        "depth sensitivity does (parallax ~ 1/depth^2); default: the setting's (outdoor 20, "
+        "indoor none); 0: no taper",
+    )
+    residual_bound: float | None = Field(
+        default=None, ge=0,
+        description="soft bound B on the log residual, r -> B tanh(r / B), applied before the "
+        "taper; default: the setting's (outdoor 1, indoor none); 0: none",
     )
     clamp_gradient: Literal["straight_through", "zero"] = Field(
         default="straight_through",
@@ -162,6 +174,10 @@ class ScaffoldUNet(DepthModel):
                 f"scaffold-unet: min_depth {self.min_depth} must be below max_depth {self.max_depth}"
             )
         self.options = opts
+        taper = TAPERS[setting] if opts.residual_taper is None else opts.residual_taper
+        self.residual_taper = taper or None
+        bound = BOUNDS[setting] if opts.residual_bound is None else opts.residual_bound
+        self.residual_bound = bound or None
         self.depth_net = ScaffoldUNetNet(opts.width, opts.levels)
         self.pose_net = SmallPoseNet()
 
@@ -174,8 +190,10 @@ class ScaffoldUNet(DepthModel):
         scaffold = self.scaffold(sparse_depth.clamp(max=self.max_depth))
         depth_input = torch.cat([scaffold / self.max_depth, validity], dim=1)
         residual = self.depth_net(image, depth_input) * (1.0 - validity)
-        if self.options.residual_taper is not None:
-            residual = residual * (self.options.residual_taper / scaffold).clamp(max=1.0).square()
+        if self.residual_bound is not None:
+            residual = self.residual_bound * torch.tanh(residual / self.residual_bound)
+        if self.residual_taper is not None:
+            residual = residual * (self.residual_taper / scaffold).clamp(max=1.0).square()
         depth = (scaffold * torch.exp(residual)).clamp(self.min_depth, self.max_depth)
         if self.options.clamp_gradient == "zero":
             return depth
@@ -189,6 +207,8 @@ class ScaffoldUNet(DepthModel):
     def describe(self):
         info = super().describe()
         info.update(self.options.model_dump())
+        info["residual_taper"] = self.residual_taper  # the ones in effect for this setting
+        info["residual_bound"] = self.residual_bound
         return info
 
 

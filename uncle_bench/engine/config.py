@@ -226,6 +226,12 @@ def stable_hash(obj: Any) -> str:
 #: At the twins' 48x64 size the official smoothness weight 2.0 makes a linear interpolation of the
 #: sparse points score a lower loss than the true depth (spec/synthetic-feasibility.md), so the
 #: synthetic presets use 0.1; the learning rate 1e-3 is the one that learned there.
+#: The quick preset's loss for outdoor-setting models (issue 12; README "The outdoor twins"):
+#: reprojections that leave the source frame are masked, as the border they read otherwise pulled
+#: the bottom rows (the road at 5-10 m) away. Smoothness stays metric at 0.1: the normalised
+#: forms let the truth win the loss on every twin but made training worse on Waymo's far field.
+QUICK_OUTDOOR_LOSS: dict[str, Any] = {"out_of_view": "mask"}
+
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {"loss": {"variant": "official"}},
     "quick": {
@@ -238,7 +244,7 @@ PRESETS: dict[str, dict[str, Any]] = {
             "checkpoint_every": 100,
             "pose": "dataset",
         },
-        "loss": {"w_smoothness": 0.1},
+        "loss": {"w_smoothness": 0.1, "per_setting": {"outdoor": QUICK_OUTDOOR_LOSS}},
         "data": {"common_options": {"num_train": 384, "num_eval": 64}},
     },
     "smoke": {

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any, ClassVar, Mapping
 
 import numpy as np
@@ -103,14 +103,20 @@ class TwinSpec:
         return EvalProtocol(self.eval_range[0], self.eval_range[1], crop)
 
 
+# One scan's lines are 3x sparser than the accumulated ground truth's (issue 12): at the twins'
+# ~1/8 of the real resolution a scan with the ground truth's spacing left the interpolation
+# within a few per cent of what supervised training could reach (bench/outdoor_levers.py,
+# README "The outdoor twins"), so there was nothing to learn inside the lidar's view.
 _KITTI_LIDAR = LidarSpec(
-    top=2.0, bottom=-24.8, beams=64, row_px=2.2, col_px=4.5, dropout=0.05, noise=0.02
+    top=2.0, bottom=-24.8, beams=64, row_px=6.6, col_px=4.5, dropout=0.05, noise=0.02,
+    gt_row_px=2.2,
 )
 _WAYMO_LIDAR = LidarSpec(
-    top=2.4, bottom=-17.6, beams=64, row_px=2.0, col_px=4.5, power=1.5, dropout=0.04, noise=0.015
+    top=2.4, bottom=-17.6, beams=64, row_px=6.0, col_px=4.5, power=1.5, dropout=0.04, noise=0.015,
+    gt_row_px=2.0,
 )
 _VKITTI_MASK = LidarSpec(
-    top=2.0, bottom=-24.8, beams=64, row_px=2.4, col_px=4.0, dropout=0.1, jitter_deg=0.15
+    top=2.0, bottom=-24.8, beams=64, row_px=7.2, col_px=4.0, dropout=0.1, jitter_deg=0.15
 )
 
 SPECS: dict[str, TwinSpec] = {
@@ -455,6 +461,8 @@ class SyntheticTwin(DatasetAdapter):
             "width": o["width"],
             "seed": o["seed"],
             "count": count,
+            # the sensor shapes the data: a changed lidar pattern never reads a stale file
+            **({"lidar": asdict(self.spec.lidar)} if self.spec.lidar else {}),
         }
 
     def cache_path(self, split: str):
@@ -532,6 +540,7 @@ class SyntheticTwin(DatasetAdapter):
             "name": self.name,
             "options": dict(self.options),
             "generator_version": GENERATOR_VERSION,
+            **({"lidar": asdict(self.spec.lidar)} if self.spec.lidar else {}),
         }
 
     # -- extras -------------------------------------------------------------------------------
