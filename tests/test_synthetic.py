@@ -141,6 +141,20 @@ def test_fingerprint_has_name_options_version_not_root(tmp_path):
     assert fp["options"] == {"height": 48, "width": 64, "num_train": 5, "num_eval": 64, "seed": 0}
     assert "root" not in fp and str(tmp_path) not in json.dumps(fp)
     assert SyntheticVOID(None, {"seed": 1}).fingerprint() != SyntheticVOID(None, {}).fingerprint()
+    assert "lidar" not in fp  # the indoor twins' fingerprints are those of before issue 12
+
+
+def test_an_outdoor_twins_lidar_pattern_enters_its_fingerprint_and_cache_name(tmp_path, monkeypatch):
+    import dataclasses
+
+    cls = BY_NAME["synthetic-kitti"]
+    before = cls(str(tmp_path), {"num_train": 2, "num_eval": 1})
+    fp, path = before.fingerprint(), before.cache_path("train")
+    assert fp["lidar"]["row_px"] == 6.6 and fp["lidar"]["gt_row_px"] == 2.2
+    monkeypatch.setattr(cls, "spec", dataclasses.replace(cls.spec, lidar=dataclasses.replace(
+        cls.spec.lidar, row_px=2.2, gt_row_px=None)))
+    after = cls(str(tmp_path), {"num_train": 2, "num_eval": 1})
+    assert after.fingerprint() != fp and after.cache_path("train") != path
 
 
 # --------------------------------------------------------------------------------------------
