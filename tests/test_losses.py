@@ -379,7 +379,12 @@ def test_loss_variant_in_the_config_presets_and_stage_identity():
     for preset in ("smoke", "quick", None):
         cfg = build_config(preset=preset, overrides=base)
         assert cfg.loss.variant == "unified"
-        assert set(cfg.identity()["loss"]) == {"w_color", "w_structure", "w_sparse_depth", "w_smoothness"}
+        # the quick preset's outdoor-only loss values (issue 12) are part of its identity
+        extra = {"per_setting"} if preset == "quick" else set()
+        assert set(cfg.identity()["loss"]) == {"w_color", "w_structure", "w_sparse_depth",
+                                               "w_smoothness", *extra}
+    quick = build_config(preset="quick", overrides=base)
+    assert quick.identity()["loss"]["per_setting"] == {"outdoor": {"out_of_view": "mask"}}
     unified = build_config(preset="paper", overrides=base, set_items=["loss.variant=unified"])
     assert unified.hash() != paper.hash()
     for cfg in (paper, unified):
