@@ -128,16 +128,24 @@ def _out_and_grads(conv, x, weight, seed):
     return out.detach(), x.grad.clone(), weight.grad.clone()
 
 
+def _against_stock_stride2(conv, shape, out_channels, kernel, padding, seed):
+    """Random ``x`` (``shape``) and ``weight``, then ``_out_and_grads`` of ``conv`` and of the stock
+    stride-2 ``conv2d`` with ``padding``, under the same output gradient."""
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(shape, generator=g, requires_grad=True)
+    weight = torch.randn(out_channels, shape[1], kernel, kernel, generator=g, requires_grad=True)
+    fast = _out_and_grads(conv, x, weight, seed + 1)
+    stock = _out_and_grads(
+        lambda a, w: torch.nn.functional.conv2d(a, w, stride=2, padding=padding), x, weight, seed + 1)
+    return x, weight, fast, stock
+
+
 @pytest.mark.parametrize("shape", [(2, 51, 48, 64), (2, 99, 24, 32), (1, 7, 13, 9)])
 def test_kbnet_stride2_pointwise_conv_equals_the_stock_convolution(shape):
     from uncle_bench_plugins.models.kbnet import stride2_pointwise_conv
 
-    g = torch.Generator().manual_seed(1)
-    x = torch.randn(shape, generator=g, requires_grad=True)
-    weight = torch.randn(16, shape[1], 1, 1, generator=g, requires_grad=True)
-
-    out, gx, gw = _out_and_grads(stride2_pointwise_conv, x, weight, 2)
-    ref_out, ref_gx, ref_gw = _out_and_grads(lambda a, w: torch.nn.functional.conv2d(a, w, stride=2), x, weight, 2)
+    x, weight, (out, gx, gw), (ref_out, ref_gx, ref_gw) = _against_stock_stride2(
+        stride2_pointwise_conv, shape, 16, 1, padding=0, seed=1)
     assert torch.equal(out, ref_out)  # the forward is the stock convolution
     assert torch.equal(gw, ref_gw)  # so is the weight gradient
     torch.testing.assert_close(gx, ref_gx, rtol=1e-5, atol=1e-6)
@@ -151,13 +159,8 @@ def test_kbnet_stride2_pointwise_conv_equals_the_stock_convolution(shape):
 def test_kbnet_stride2_conv3x3_equals_the_stock_convolution(shape):
     from uncle_bench_plugins.models.kbnet import stride2_conv3x3
 
-    g = torch.Generator().manual_seed(3)
-    x = torch.randn(shape, generator=g, requires_grad=True)
-    weight = torch.randn(12, shape[1], 3, 3, generator=g, requires_grad=True)
-
-    out, gx, gw = _out_and_grads(stride2_conv3x3, x, weight, 4)
-    ref_out, ref_gx, ref_gw = _out_and_grads(
-        lambda a, w: torch.nn.functional.conv2d(a, w, stride=2, padding=1), x, weight, 4)
+    _, _, (out, gx, gw), (ref_out, ref_gx, ref_gw) = _against_stock_stride2(
+        stride2_conv3x3, shape, 12, 3, padding=1, seed=3)
     assert torch.equal(out, ref_out) and torch.equal(gw, ref_gw)
     torch.testing.assert_close(gx, ref_gx, rtol=1e-5, atol=1e-5)
     assert float(ref_gx.abs().max()) > 0

@@ -154,7 +154,9 @@ def test_out_of_view_mask_drops_only_the_pixels_that_leave_the_source_frame():
     assert torch.allclose(tm["color"], expected)
     assert tm["color"] < tb["color"]
     tm["color"].backward()  # the mask itself carries no gradient: only kept pixels pull depth
-    assert depth.grad is not None and torch.isfinite(depth.grad).all()
+    out_of_view = inside == 0  # the same shift for both sources
+    assert torch.all(depth.grad[out_of_view] == 0)
+    assert depth.grad[~out_of_view].abs().max() > 0
     assert "out_of_view" not in border.model_dump() and masked.model_dump()["out_of_view"] == "mask"
     with pytest.raises(ValidationError, match="out_of_view"):
         LossWeights(out_of_view="clip")

@@ -10,8 +10,9 @@ output ``r`` is a log-scale residual:
 
 with ``v`` the validity map: the residual is zero at the measured points, so the sparse-depth
 L1 (whose per-point gradient dwarfs the per-pixel photometric one) does not pin it to zero
-everywhere. Outdoor, ``r`` is first scaled by ``min(1, 20 m / scaffold)^2`` (``residual_taper``):
-the frames hardly constrain depth beyond ~20 m, and an untapered residual pushed it away there.
+everywhere. Outdoor, ``r`` is first bounded and tapered, ``r' = min(1, 20 m / scaffold)^2 tanh(r)``
+(``residual_bound`` 1, ``residual_taper`` 20 m): the frames hardly constrain depth beyond ~20 m,
+and an unlimited residual pushed it away there.
 
 The last layer starts at zero, so the untrained model *is* the linear interpolation and every
 stage is measured against that baseline (spec/synthetic-feasibility.md: learning from scratch at

@@ -215,6 +215,12 @@ def stable_hash(obj: Any) -> str:
 # Presets: the only way defaults are scaled down.
 # --------------------------------------------------------------------------------------------
 
+#: The quick preset's loss for outdoor-setting models (issue 12; README "The outdoor twins"):
+#: reprojections that leave the source frame are masked, as the border they read otherwise pulled
+#: the bottom rows (the road at 5-10 m) away. Smoothness stays metric at 0.1: the normalised
+#: forms let the truth win the loss on every twin but made training worse on Waymo's far field.
+QUICK_OUTDOOR_LOSS: dict[str, Any] = {"out_of_view": "mask"}
+
 #: ``paper``: the official CL scripts' schedule (60 epochs, batch 4, LR 5e-5/1e-4/2e-4/1e-4/5e-5 at
 #: epochs 2/8/30/45/60, loss weights 0.15/0.95/2.0/2.0, each dataset's official crop), and each
 #: model's own official loss (``loss.variant = "official"``; the other presets keep ``unified``).
@@ -226,12 +232,6 @@ def stable_hash(obj: Any) -> str:
 #: At the twins' 48x64 size the official smoothness weight 2.0 makes a linear interpolation of the
 #: sparse points score a lower loss than the true depth (spec/synthetic-feasibility.md), so the
 #: synthetic presets use 0.1; the learning rate 1e-3 is the one that learned there.
-#: The quick preset's loss for outdoor-setting models (issue 12; README "The outdoor twins"):
-#: reprojections that leave the source frame are masked, as the border they read otherwise pulled
-#: the bottom rows (the road at 5-10 m) away. Smoothness stays metric at 0.1: the normalised
-#: forms let the truth win the loss on every twin but made training worse on Waymo's far field.
-QUICK_OUTDOOR_LOSS: dict[str, Any] = {"out_of_view": "mask"}
-
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {"loss": {"variant": "official"}},
     "quick": {

@@ -24,7 +24,8 @@ The image weight ``w`` of the colour and SSIM terms is ``batch.image_validity`` 
 come from the image and not from augmentation padding; ``None`` = all ones), as the official
 ``validity_map_image0``. Warped images are sampled with border padding and **not** masked by the
 ``inside`` map of :func:`uncle_bench.ops.geometry.warp` (no auto-masking, no min-reprojection), as
-in the official code. Smoothness acts on metric depth (``LossWeights.smoothness`` can normalise it
+in the official code; ``LossWeights.out_of_view = "mask"`` multiplies the image weight by that map
+(without gradient) instead, and ``LossWeights.smoothness_order = 2`` smooths second differences. Smoothness acts on metric depth (``LossWeights.smoothness`` can normalise it
 first, :func:`smoothness_target`; ``LossWeights.per_setting`` holds values for one setting).
 Outlier removal (7 x 7, 1.5 m) filters the sparse-depth target.
 
@@ -345,8 +346,7 @@ class LossWeights(BaseModel):
         if isinstance(data, dict):
             for key, default in (
                 ("variant", "unified"), ("smoothness", "metric"), ("smoothness_order", 1),
-                ("out_of_view", "border"),
-                ("per_setting", {}),
+                ("out_of_view", "border"), ("per_setting", {}),
             ):
                 if key in data and data[key] == default:
                     data.pop(key)

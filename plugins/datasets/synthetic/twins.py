@@ -461,9 +461,14 @@ class SyntheticTwin(DatasetAdapter):
             "width": o["width"],
             "seed": o["seed"],
             "count": count,
-            # the sensor shapes the data: a changed lidar pattern never reads a stale file
-            **({"lidar": asdict(self.spec.lidar)} if self.spec.lidar else {}),
+            **self._sensor_identity(),
         }
+
+    def _sensor_identity(self) -> dict[str, Any]:
+        """The lidar pattern, which shapes the data: part of the cache metadata and of the
+        fingerprint, so a changed pattern never reads a stale file or reuses a cached stage
+        (empty for the indoor twins, whose names and keys predate it)."""
+        return {"lidar": asdict(self.spec.lidar)} if self.spec.lidar else {}
 
     def cache_path(self, split: str):
         """Where ``split`` (``"train"`` or ``"eval"``) is cached."""
@@ -540,7 +545,7 @@ class SyntheticTwin(DatasetAdapter):
             "name": self.name,
             "options": dict(self.options),
             "generator_version": GENERATOR_VERSION,
-            **({"lidar": asdict(self.spec.lidar)} if self.spec.lidar else {}),
+            **self._sensor_identity(),
         }
 
     # -- extras -------------------------------------------------------------------------------
