@@ -116,8 +116,8 @@ def probe_weights(
 
 def loss_probe(adapter, depth_range: tuple[float, float], weights: LossWeights) -> None:
     print(
-        f"  loss at w_smoothness {weights.w_smoothness} on {weights.smoothness} depth "
-        "(16 training triplets, given poses):"
+        f"  loss at w_smoothness {weights.w_smoothness} on {weights.smoothness} depth, edge "
+        f"weight exp(-{weights.edge_sharpness:g} |grad I|) (16 training triplets, given poses):"
     )
     for label, terms in probe_losses(adapter, weights, depth_range).items():
         parts = "  ".join(f"{k} {v:.4f}" for k, v in terms.items() if k != "total")

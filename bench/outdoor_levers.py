@@ -75,6 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--smoothness", default="metric",
                     choices=["metric", "mean_normalised", "mean_normalised_inverse"])
     ap.add_argument("--w", type=float, default=0.1, help="smoothness weight")
+    ap.add_argument("--edge-sharpness", type=float, default=1.0,
+                    help="a in the smoothness edge weight exp(-a |grad I|)")
     ap.add_argument("--order", type=int, default=1, choices=[1, 2], help="smoothness order")
     ap.add_argument("--out-of-view", default="border", choices=["border", "mask"])
     ap.add_argument("--steps", type=int, default=150)
@@ -99,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     registry = load_registry()
     depth_range = registry.model("scaffold-unet")(ad.setting).prediction_range
     weights = LossWeights(w_smoothness=a.w, smoothness=a.smoothness, out_of_view=a.out_of_view,
-                          smoothness_order=a.order)
+                          smoothness_order=a.order, edge_sharpness=a.edge_sharpness)
     losses = feasibility.probe_losses(ad, weights, depth_range)
     for label in ("truth", "scaffold", "collapsed"):
         terms = "  ".join(f"{k} {v:.4f}" for k, v in losses[label].items() if k != "total")

@@ -132,6 +132,35 @@ def test_second_order_smoothness_leaves_planes_free_and_penalises_kinks():
         smoothness_loss(plane, plain, order=3)
 
 
+def test_edge_sharpness_frees_depth_steps_at_faint_image_edges_only():
+    # a 10 m step between columns 3 and 4, under an image step of 0.1 there
+    depth = torch.full((1, 1, 4, 8), 5.0)
+    depth[..., 4:] = 15.0
+    image = torch.zeros(1, 3, 4, 8)
+    image[..., 4:] = 0.1
+    pairs = 4 * 7  # forward differences along x; none along y is nonzero
+    for a in (1.0, 10.0):
+        expected = torch.exp(torch.tensor(-0.1 * a)) * 10.0 * 4 / pairs
+        assert torch.isclose(smoothness_loss(depth, image, edge_sharpness=a), expected)
+    # no image edge: the sharpness changes nothing; a = 1 is the official form, bit for bit
+    plain = torch.zeros(1, 3, 4, 8)
+    assert torch.equal(smoothness_loss(depth, plain, edge_sharpness=10.0), smoothness_loss(depth, plain))
+    g = torch.Generator().manual_seed(3)
+    d, im = torch.rand(2, 1, 6, 9, generator=g) * 40, torch.rand(2, 3, 6, 9, generator=g)
+    dx = (torch.exp(-(im[..., :, :-1] - im[..., :, 1:]).abs().mean(1, keepdim=True))
+          * (d[..., :, :-1] - d[..., :, 1:]).abs()).mean()
+    dy = (torch.exp(-(im[..., :-1, :] - im[..., 1:, :]).abs().mean(1, keepdim=True))
+          * (d[..., :-1, :] - d[..., 1:, :]).abs()).mean()
+    assert torch.equal(smoothness_loss(d, im, edge_sharpness=1.0), dx + dy)
+    # it reaches the loss through LossWeights, per setting, and keeps old stage keys at 1
+    w = LossWeights(w_smoothness=0.1, per_setting={"outdoor": {"edge_sharpness": 10.0}})
+    _, out, _ = unsupervised_loss(FixedModel(d, "outdoor"), _batch(h=6, w=9), w, pose_source="dataset")
+    assert torch.allclose(out["smoothness"], 0.1 * smoothness_loss(d, _batch(h=6, w=9).image, edge_sharpness=10.0))
+    assert "edge_sharpness" not in LossWeights(w_smoothness=0.1).model_dump()
+    with pytest.raises(ValidationError, match="edge_sharpness"):
+        LossWeights(edge_sharpness=0.0)
+
+
 def test_out_of_view_mask_drops_only_the_pixels_that_leave_the_source_frame():
     n, h, w = 1, 12, 16
     batch = _batch(n, h, w)

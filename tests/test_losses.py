@@ -384,7 +384,8 @@ def test_loss_variant_in_the_config_presets_and_stage_identity():
         assert set(cfg.identity()["loss"]) == {"w_color", "w_structure", "w_sparse_depth",
                                                "w_smoothness", *extra}
     quick = build_config(preset="quick", overrides=base)
-    assert quick.identity()["loss"]["per_setting"] == {"outdoor": {"out_of_view": "mask"}}
+    assert quick.identity()["loss"]["per_setting"] == {
+        "outdoor": {"out_of_view": "mask", "edge_sharpness": 10.0}}
     unified = build_config(preset="paper", overrides=base, set_items=["loss.variant=unified"])
     assert unified.hash() != paper.hash()
     for cfg in (paper, unified):

@@ -412,28 +412,14 @@ def _feasibility():
     return module
 
 
-_SMOOTHNESS_BOUND = pytest.mark.xfail(
-    strict=True,
-    reason="known limit (README, issue 12): the quick preset's metric smoothness 0.1 charges the "
-    "true depth for its skyline (sky at 100 m), so the scaffold scores lower on the VKITTI and "
-    "Waymo twins; the normalised forms that fix it made training worse",
-)
-
-
-@pytest.mark.parametrize(
-    "name",
-    [
-        pytest.param(n, marks=_SMOOTHNESS_BOUND)
-        if n in ("synthetic-vkitti", "synthetic-waymo")
-        else n
-        for n in NAMES
-    ],
-)
+@pytest.mark.parametrize("name", NAMES)
 def test_the_truth_scores_a_lower_loss_than_the_scaffold_at_the_quick_weights(tmp_path_factory, name):
     """Something to learn (spec/synthetic-feasibility.md): under the ``quick`` preset's loss
     weights and the given poses, the rendered depth (sky at the outdoor prediction maximum)
     scores a lower unsupervised loss than the scaffold ``scaffold-unet`` starts from. The
-    preset's weights for the twin's setting apply (``loss.per_setting``), as in a run."""
+    preset's weights for the twin's setting apply (``loss.per_setting``), as in a run: on the
+    outdoor twins the sharper edge weight (``edge_sharpness`` 10) is what lets the truth's
+    skyline pass (issue 12; under the official exp(-|grad I|) VKITTI and Waymo fail)."""
     ad = BY_NAME[name](str(tmp_path_factory.mktemp("feasibility")), {"num_train": 16, "num_eval": 1})
     depth_range = load_registry().model("scaffold-unet")(ad.setting).prediction_range
     feasibility = _feasibility()

@@ -217,9 +217,12 @@ def stable_hash(obj: Any) -> str:
 
 #: The quick preset's loss for outdoor-setting models (issue 12; README "The outdoor twins"):
 #: reprojections that leave the source frame are masked, as the border they read otherwise pulled
-#: the bottom rows (the road at 5-10 m) away. Smoothness stays metric at 0.1: the normalised
-#: forms let the truth win the loss on every twin but made training worse on Waymo's far field.
-QUICK_OUTDOOR_LOSS: dict[str, Any] = {"out_of_view": "mask"}
+#: the bottom rows (the road at 5-10 m) away; the smoothness term's edge weight is exp(-10 |grad
+#: I|) instead of exp(-|grad I|), so the faint skyline of a twin (an intensity step of about 0.1
+#: under 90 m of depth) no longer costs the true depth more than the photometric terms gain.
+#: Smoothness stays metric at 0.1: the normalised forms, and weights low enough for the truth to
+#: win under the official edge weight (<= 0.005), pushed Waymo's far field away in training.
+QUICK_OUTDOOR_LOSS: dict[str, Any] = {"out_of_view": "mask", "edge_sharpness": 10.0}
 
 #: ``paper``: the official CL scripts' schedule (60 epochs, batch 4, LR 5e-5/1e-4/2e-4/1e-4/5e-5 at
 #: epochs 2/8/30/45/60, loss weights 0.15/0.95/2.0/2.0, each dataset's official crop), and each

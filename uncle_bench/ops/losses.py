@@ -187,25 +187,33 @@ def sparse_depth_loss(
     return (numerator / denominator).mean()
 
 
-def smoothness_loss(depth: torch.Tensor, image: torch.Tensor, order: int = 1) -> torch.Tensor:
+def smoothness_loss(
+    depth: torch.Tensor, image: torch.Tensor, order: int = 1, edge_sharpness: float = 1.0
+) -> torch.Tensor:
     """Edge-aware smoothness on metric depth (scalar, metres per pixel).
 
-    ``mean(exp(-mean_c |dx I|) |dx d|) + mean(exp(-mean_c |dy I|) |dy d|)`` with forward
-    differences ``dx f = f[..., :, :-1] - f[..., :, 1:]`` (and likewise along y): the official
-    form (``order=1``). ``order=2`` penalises the second differences ``|dxx d|`` (``|dyy d|``)
-    instead, each weighted by ``exp(-max(|dx I|, |dx I|'))`` of the two image gradients it spans
-    (an image edge on either side frees it): a plane in the quantity smoothed (a road, in inverse
-    depth) costs nothing.
+    ``mean(exp(-a mean_c |dx I|) |dx d|) + mean(exp(-a mean_c |dy I|) |dy d|)`` with forward
+    differences ``dx f = f[..., :, :-1] - f[..., :, 1:]`` (and likewise along y); ``a =
+    edge_sharpness``. ``order=1``, ``a=1`` is the official form. A larger ``a`` frees depth
+    steps at fainter image edges (at ``a=10`` an intensity step of 0.1, a hazy skyline at twin
+    resolution, keeps 37 % of the penalty instead of 90 %). ``order=2`` penalises the second
+    differences ``|dxx d|`` (``|dyy d|``) instead, each weighted by ``exp(-a max(|dx I|,
+    |dx I|'))`` of the two image gradients it spans (an image edge on either side frees it): a
+    plane in the quantity smoothed (a road, in inverse depth) costs nothing.
 
     Args:
         depth: ``d`` ``(N, 1, H, W)`` metres.
         image: ``I`` ``(N, C, H, W)`` in [0, 1].
         order: 1 or 2.
+        edge_sharpness: ``a`` (> 0).
     """
     depth_dx = depth[..., :, :-1] - depth[..., :, 1:]
     depth_dy = depth[..., :-1, :] - depth[..., 1:, :]
     image_dx = (image[..., :, :-1] - image[..., :, 1:]).abs().mean(dim=1, keepdim=True)
     image_dy = (image[..., :-1, :] - image[..., 1:, :]).abs().mean(dim=1, keepdim=True)
+    if edge_sharpness != 1.0:
+        image_dx = image_dx * edge_sharpness
+        image_dy = image_dy * edge_sharpness
     if order == 1:
         return (torch.exp(-image_dx) * depth_dx.abs()).mean() + (
             torch.exp(-image_dy) * depth_dy.abs()
@@ -302,6 +310,12 @@ class LossWeights(BaseModel):
         description="1: first differences (official); 2: second differences, under which a plane "
         "of the smoothed quantity is free (a road, in inverse depth)",
     )
+    edge_sharpness: float = Field(
+        1.0,
+        gt=0,
+        description="a in the smoothness term's edge weight exp(-a |grad I|): 1 (official); "
+        "larger values free depth steps at fainter image edges",
+    )
     out_of_view: Literal["border", "mask"] = Field(
         "border",
         description="reprojections that leave the source frame: sampled from its 'border' "
@@ -346,6 +360,7 @@ class LossWeights(BaseModel):
         if isinstance(data, dict):
             for key, default in (
                 ("variant", "unified"), ("smoothness", "metric"), ("smoothness_order", 1),
+                ("edge_sharpness", 1.0),
                 ("out_of_view", "border"), ("per_setting", {}),
             ):
                 if key in data and data[key] == default:
@@ -524,7 +539,8 @@ def unsupervised_loss(
         * sparse_depth_loss(depth, target, target_validity),
         "smoothness": weights.w_smoothness
         * smoothness_loss(
-            smoothness_target(depth, weights.smoothness), image, order=weights.smoothness_order
+            smoothness_target(depth, weights.smoothness), image, order=weights.smoothness_order,
+            edge_sharpness=weights.edge_sharpness,
         ),
     }
     seen = batch
