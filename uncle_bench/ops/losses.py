@@ -25,8 +25,11 @@ come from the image and not from augmentation padding; ``None`` = all ones), as 
 ``validity_map_image0``. Warped images are sampled with border padding and **not** masked by the
 ``inside`` map of :func:`uncle_bench.ops.geometry.warp` (no auto-masking, no min-reprojection), as
 in the official code; ``LossWeights.out_of_view = "mask"`` multiplies the image weight by that map
-(without gradient) instead, and ``LossWeights.smoothness_order = 2`` smooths second differences. Smoothness acts on metric depth (``LossWeights.smoothness`` can normalise it
-first, :func:`smoothness_target`; ``LossWeights.per_setting`` holds values for one setting).
+(without gradient) instead, and ``LossWeights.smoothness_order = 2`` smooths second differences.
+Smoothness acts on metric depth (``LossWeights.smoothness`` can normalise it first,
+:func:`smoothness_target`) with the edge weight ``exp(-a |grad I|)``, ``a =
+LossWeights.edge_sharpness`` (1 official); ``LossWeights.per_setting`` holds values for one
+setting.
 Outlier removal (7 x 7, 1.5 m) filters the sparse-depth target.
 
 Where this code differs from the official code on purpose: a denominator that would be 0 (a sample
