@@ -20,6 +20,7 @@ cache) under ``--data-root`` with the run's ``data.common_options``.
 from __future__ import annotations
 
 import argparse
+import json
 import sqlite3
 import sys
 from pathlib import Path
@@ -27,11 +28,11 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from feasibility import BINS  # noqa: E402  (the depth bins every outdoor probe reports)
 from uncle_bench.api import load_registry  # noqa: E402
 from uncle_bench.ops.scaffold import scaffold_batch  # noqa: E402
-
-BINS = {"indoor": [0.0, 1.5, 3.0, 5.0, 10.0], "outdoor": [0.0, 5.0, 10.0, 20.0, 40.0, 100.0]}
 
 
 def _run(db: str, run_id: str | None):
@@ -42,8 +43,6 @@ def _run(db: str, run_id: str | None):
     ).fetchone()
     if row is None:
         raise SystemExit(f"{db}: no run {run_id or ''} in table runs")
-    import json
-
     rid, model, datasets, config = row[0], row[1], json.loads(row[2]), json.loads(row[3])
     stages = con.execute(
         "select stage, checkpoint from stages where run_id = ? and checkpoint is not null "

@@ -154,8 +154,11 @@ def test_edge_sharpness_frees_depth_steps_at_faint_image_edges_only():
     assert torch.equal(smoothness_loss(d, im, edge_sharpness=1.0), dx + dy)
     # it reaches the loss through LossWeights, per setting, and keeps old stage keys at 1
     w = LossWeights(w_smoothness=0.1, per_setting={"outdoor": {"edge_sharpness": 10.0}})
-    _, out, _ = unsupervised_loss(FixedModel(d, "outdoor"), _batch(h=6, w=9), w, pose_source="dataset")
-    assert torch.allclose(out["smoothness"], 0.1 * smoothness_loss(d, _batch(h=6, w=9).image, edge_sharpness=10.0))
+    batch = _batch(h=6, w=9)
+    _, out, _ = unsupervised_loss(FixedModel(d, "outdoor"), batch, w, pose_source="dataset")
+    assert torch.allclose(out["smoothness"], 0.1 * smoothness_loss(d, batch.image, edge_sharpness=10.0))
+    _, indoor, _ = unsupervised_loss(FixedModel(d, "indoor"), batch, w, pose_source="dataset")
+    assert torch.equal(indoor["smoothness"], 0.1 * smoothness_loss(d, batch.image))
     assert "edge_sharpness" not in LossWeights(w_smoothness=0.1).model_dump()
     with pytest.raises(ValidationError, match="edge_sharpness"):
         LossWeights(edge_sharpness=0.0)
