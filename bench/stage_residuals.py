@@ -31,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from feasibility import BINS  # noqa: E402  (the depth bins every outdoor probe reports)
+
 from uncle_bench.api import load_registry  # noqa: E402
 from uncle_bench.ops.scaffold import scaffold_batch  # noqa: E402
 
