@@ -13,6 +13,8 @@
   (``fast_fused``) equal the stock paths to float32 rounding, forward and gradients, alone (odd
   sizes included, and a decoder block whose size is not doubled falls back) and in whole
   training steps, each option alone and all three together.
+* scaffold-unet's scaffold cache: a forward pass that reads its scaffolds from the cache equals
+  one that computes them (bit for bit), in depth and in gradients.
 """
 
 from __future__ import annotations
@@ -65,6 +67,28 @@ def test_vmap_fisher_with_host_values_equals_the_per_sample_loop(name):
         torch.testing.assert_close(fast[key], ref[key], rtol=1e-3, atol=1e-5 * float(scale) + 1e-12)
         nonzero += int(scale > 0)
     assert nonzero >= len(ref) // 2  # the comparison is not between zeros
+
+
+def test_scaffold_unet_cached_scaffolds_change_no_value():
+    g = torch.Generator().manual_seed(3)
+    image = torch.rand(3, 3, 16, 24, generator=g)
+    sparse = (1.0 + 20.0 * torch.rand(3, 1, 16, 24, generator=g)) * (
+        torch.rand(3, 1, 16, 24, generator=g) < 0.2)
+    validity = (sparse > 0).float()
+    K = torch.tensor([[20.0, 0, 12], [0, 20.0, 8], [0, 0, 1]]).expand(3, 3, 3)
+    results = {}
+    for mb in (0.0, 64.0):
+        torch.manual_seed(0)
+        model = _perturbed(build_scaffold_unet("outdoor", width=4, levels=2, scaffold_cache_mb=mb))
+        for _ in range(2):  # with the cache, the second pass reads all three maps from it
+            model.zero_grad()
+            depth = model.forward_depth(image, sparse, validity, K)
+            depth.mean().backward()
+        results[mb] = (depth.detach(), [p.grad.clone() for p in model.depth_net.parameters()])
+        assert model.scaffold_cache.hits == (3 if mb else 0)
+    assert torch.equal(results[0.0][0], results[64.0][0])
+    for a, b in zip(results[0.0][1], results[64.0][1]):
+        assert torch.equal(a, b)
 
 
 def test_host_tape_records_and_replays_in_order():

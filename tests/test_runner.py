@@ -6,7 +6,7 @@ import torch
 
 import fake_datasets
 from helpers import crash_in_stage
-from uncle_bench.engine.config import build_config
+from uncle_bench.engine.config import ConfigError, build_config
 from uncle_bench.engine.runner import resume_run, run_sequence
 from uncle_bench.plugins import PluginSource, load_registry
 from uncle_bench.results.store import ResultStore
@@ -54,6 +54,40 @@ def test_same_seed_same_numbers_other_seed_other_numbers(tmp_path, registry):
         np.testing.assert_array_equal(a.matrices[metric], b.matrices[metric])
     assert not np.array_equal(a.matrices["mae"][1:], c.matrices["mae"][1:])
     assert a.stage_keys == b.stage_keys != c.stage_keys
+
+
+def test_train_per_setting_applies_to_the_models_setting_only(tmp_path, registry):
+    short = {"schedule": [{"lr": 1e-3, "until": 3}]}
+    plain = run_sequence(smoke(), db_url=str(tmp_path / "a.sqlite"), workdir=tmp_path / "w",
+                         registry=registry)
+    # the fake datasets are indoor: an outdoor entry changes no number, an indoor one the steps
+    outdoor = run_sequence(smoke(train={"per_setting": {"outdoor": short}}),
+                           db_url=str(tmp_path / "b.sqlite"), workdir=tmp_path / "w", registry=registry)
+    indoor = run_sequence(smoke(train={"per_setting": {"indoor": short}}),
+                          db_url=str(tmp_path / "c.sqlite"), workdir=tmp_path / "w", registry=registry)
+    for metric in plain.matrices:
+        np.testing.assert_array_equal(plain.matrices[metric], outdoor.matrices[metric])
+    assert [s["steps"] for s in ResultStore(str(tmp_path / "b.sqlite")).stages(outdoor.run_id)[1:]] == [6] * 3
+    assert [s["steps"] for s in ResultStore(str(tmp_path / "c.sqlite")).stages(indoor.run_id)[1:]] == [3] * 3
+    assert not np.array_equal(plain.matrices["mae"][1:], indoor.matrices["mae"][1:])
+    # an entry is part of the identity, so no stage result is shared with the plain run
+    assert not set(plain.stage_keys) & set(outdoor.stage_keys)
+
+
+def test_train_per_setting_values_are_validated_and_empty_serialises_as_before():
+    base = smoke()
+    assert "per_setting" not in base.identity()["train"]
+    assert smoke(train={"per_setting": {}}).hash() == base.hash()
+    with pytest.raises(ConfigError, match=r"per_setting\.outdoor: batch_size"):
+        smoke(train={"per_setting": {"outdoor": {"batch_size": 0}}})
+    with pytest.raises(ConfigError, match=r"per_setting\.indoor: bogus"):
+        smoke(train={"per_setting": {"indoor": {"bogus": 1}}})
+    with pytest.raises(ConfigError, match="per_setting"):
+        smoke(train={"per_setting": {"underwater": {"batch_size": 2}}})
+    # checkpoint_every is not part of a result's identity, in an entry either
+    a = smoke(train={"per_setting": {"outdoor": {"checkpoint_every": 3, "batch_size": 2}}})
+    b = smoke(train={"per_setting": {"outdoor": {"checkpoint_every": 5, "batch_size": 2}}})
+    assert a.hash() == b.hash()
 
 
 def test_crash_keeps_finished_stages_and_resume_matches_an_uninterrupted_run(tmp_path, registry, monkeypatch):

@@ -37,7 +37,7 @@ from pydantic import Field
 from torch import nn
 
 from uncle_bench.api import DepthModel, Options, parse_options
-from uncle_bench.api.ops import pose_from_vector, scaffold_batch
+from uncle_bench.api.ops import ScaffoldCache, pose_from_vector, scaffold_batch
 
 RANGES = {"indoor": (0.1, 8.0), "outdoor": (1.5, 100.0)}
 #: default ``residual_taper`` per setting (m; None = none): beyond ~20 m the outdoor twins' frames
@@ -65,6 +65,11 @@ class ScaffoldUNetOptions(Options):
         default=None, ge=0,
         description="soft bound B on the log residual, r -> B tanh(r / B), applied before the "
         "taper; default: the setting's (outdoor 1, indoor none); 0: none",
+    )
+    scaffold_cache_mb: float = Field(
+        default=64.0, ge=0,
+        description="LRU cache of the scaffolds of point maps seen before (MB of float32 maps; "
+        "0 = off); cached maps are the computed values, so it changes no number",
     )
     clamp_gradient: Literal["straight_through", "zero"] = Field(
         default="straight_through",
@@ -181,9 +186,10 @@ class ScaffoldUNet(DepthModel):
         self.residual_bound = bound or None
         self.depth_net = ScaffoldUNetNet(opts.width, opts.levels)
         self.pose_net = SmallPoseNet()
+        self.scaffold_cache = ScaffoldCache(int(opts.scaffold_cache_mb * (1 << 20)))
 
     def scaffold(self, sparse_depth: torch.Tensor) -> torch.Tensor:
-        dense = scaffold_batch(sparse_depth, fill="nearest")
+        dense = scaffold_batch(sparse_depth, fill="nearest", cache=self.scaffold_cache)
         fallback = (self.min_depth * self.max_depth) ** 0.5  # frames with no point at all
         return torch.where(dense > 0, dense, torch.full_like(dense, fallback))
 

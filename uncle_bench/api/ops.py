@@ -30,7 +30,7 @@ from uncle_bench.ops.losses import (
     unsupervised_loss,
 )
 from uncle_bench.ops.pose import PoseNet
-from uncle_bench.ops.scaffold import linear_interpolate, scaffold_batch
+from uncle_bench.ops.scaffold import ScaffoldCache, linear_interpolate, scaffold_batch
 
 __all__ = [
     "axis_angle_to_matrix",
@@ -60,4 +60,5 @@ __all__ = [
     "host_values_replayed",
     "linear_interpolate",
     "scaffold_batch",
+    "ScaffoldCache",
 ]

@@ -201,5 +201,5 @@ def store(run: "RunState", k: int, log: StageLog) -> None:
         key=key, stage=k, dataset=run.adapters[k - 1].name, model=run.model.state_dict(),
         optimizer=run.optimizer.state_dict(), rng=rng_state(),
         stream=run.stream.state_dict() if run.stream is not None else {},
-        steps=total_steps(run.config.train, run.stream.steps_per_epoch), loss_history=list(log.loss_history), trained_by=run.run_id,
+        steps=total_steps(run.train, run.stream.steps_per_epoch), loss_history=list(log.loss_history), trained_by=run.run_id,
     ))

@@ -113,6 +113,42 @@ class TrainConfig(_Strict):
         "Default 5000, the official scripts' n_step_per_checkpoint. Not part of a result's "
         "identity (results do not depend on it)",
     )
+    per_setting: dict[Literal["indoor", "outdoor"], dict[str, Any]] = Field(
+        default_factory=dict,
+        description="values that replace the ones above for a model of that setting (the "
+        "first dataset's), e.g. {outdoor: {schedule: [{lr: 1e-3, until: 100}]}}",
+    )
+
+    @model_validator(mode="after")
+    def _check_per_setting(self) -> "TrainConfig":
+        for setting, values in self.per_setting.items():
+            if "per_setting" in values:
+                raise ValueError(f"per_setting.{setting} cannot hold per_setting")
+            try:
+                self.for_setting(setting)
+            except ValidationError as exc:
+                lines = "; ".join(line.strip() for line in validation_lines(exc))
+                raise ValueError(f"per_setting.{setting}: {lines}") from None
+        return self
+
+    def for_setting(self, setting: str | None) -> "TrainConfig":
+        """This configuration with ``per_setting[setting]`` applied (``self`` when there is
+        none): what a run whose model has that setting trains with."""
+        values = self.per_setting.get(setting) if setting is not None else None
+        if not values:
+            return self
+        base = self.model_dump()
+        base.pop("per_setting", None)
+        return TrainConfig(**{**base, **values})
+
+    @model_serializer(mode="wrap")
+    def _omit_empty_per_setting(self, handler):
+        # ``per_setting`` was added after stage identities existed: empty, a config serialises
+        # as before, so its stage keys (which hash this dump) are unchanged
+        data = handler(self)
+        if isinstance(data, dict) and not data.get("per_setting"):
+            data.pop("per_setting", None)
+        return data
 
     @field_validator("schedule")
     @classmethod
@@ -199,6 +235,8 @@ class RunConfig(_Strict):
         data.pop("device", None)
         data.pop("num_threads", None)
         data["train"].pop("checkpoint_every", None)  # where a resume may start, not the result
+        for values in data["train"].get("per_setting", {}).values():
+            values.pop("checkpoint_every", None)
         return data
 
     def hash(self) -> str:
@@ -224,6 +262,14 @@ def stable_hash(obj: Any) -> str:
 #: win under the official edge weight (<= 0.005), pushed Waymo's far field away in training.
 QUICK_OUTDOOR_LOSS: dict[str, Any] = {"out_of_view": "mask", "edge_sharpness": 10.0}
 
+#: The quick preset's schedule for outdoor-setting models (issue 12): 150 steps per stage, LR
+#: halved after step 100, instead of 300 / 200. The outdoor twins' 48x160 frames cost about
+#: twice the indoor twins' per step, and at 150 steps each outdoor stage still learned its twin
+#: (README "Outdoor sequences (measured)").
+QUICK_OUTDOOR_TRAIN: dict[str, Any] = {
+    "schedule": [{"lr": 1e-3, "until": 100}, {"lr": 5e-4, "until": 150}],
+}
+
 #: ``paper``: the official CL scripts' schedule (60 epochs, batch 4, LR 5e-5/1e-4/2e-4/1e-4/5e-5 at
 #: epochs 2/8/30/45/60, loss weights 0.15/0.95/2.0/2.0, each dataset's official crop), and each
 #: model's own official loss (``loss.variant = "official"``; the other presets keep ``unified``).
@@ -246,6 +292,7 @@ PRESETS: dict[str, dict[str, Any]] = {
             "log_every": 20,
             "checkpoint_every": 100,
             "pose": "dataset",
+            "per_setting": {"outdoor": QUICK_OUTDOOR_TRAIN},
         },
         "loss": {"w_smoothness": 0.1, "per_setting": {"outdoor": QUICK_OUTDOOR_LOSS}},
         "data": {"common_options": {"num_train": 384, "num_eval": 64}},

@@ -68,7 +68,7 @@ from uncle_bench.engine.build import (
     plugin_provenance,
     resolve_device,
 )
-from uncle_bench.engine.config import RunConfig, stable_hash
+from uncle_bench.engine.config import RunConfig, TrainConfig, stable_hash
 from uncle_bench.engine.identity import stage_key, untrained_key
 from uncle_bench.engine.lease import Lease
 from uncle_bench.engine.optim import adam, lr_at_step, make_optimizer, total_steps
@@ -165,6 +165,12 @@ class RunState:
         return [a.name for a in self.adapters]
 
     @property
+    def train(self) -> TrainConfig:
+        """What this run trains with: ``config.train`` with its ``per_setting`` entry for the
+        model's setting applied (:meth:`TrainConfig.for_setting`)."""
+        return self.config.train.for_setting(self.model.setting)
+
+    @property
     def run_dir(self) -> Path:
         return self.workdir / "runs" / self.run_id
 
@@ -216,15 +222,15 @@ def _build(config: RunConfig, registry: Registries, device: torch.device, workdi
     if config.model.checkpoint:
         model.restore(config.model.checkpoint)
     strategy = build_strategy(config, registry)
-    optimizer = make_optimizer(model, config.train)
+    optimizer = make_optimizer(model, config.train.for_setting(model.setting))
     return RunState(config, registry, device, adapters, model, strategy, optimizer, Path(workdir),
                     echo, progress, hooks)
 
 
-def _check_poses(config: RunConfig, adapter: DatasetAdapter) -> None:
+def _check_poses(train: TrainConfig, adapter: DatasetAdapter) -> None:
     """``train.pose = "dataset"`` needs a dataset that gives its relative poses (checked before
     the run row is written, not at the first step)."""
-    if config.train.pose != "dataset" or adapter.num_train() == 0:
+    if train.pose != "dataset" or adapter.num_train() == 0:
         return
     sample = adapter.train_sample(0)
     if sample.pose_prev is None or sample.pose_next is None:
@@ -341,7 +347,7 @@ def setup(config: RunConfig, *, db_url: str, workdir: str | Path, registry: Regi
     for adapter in run.adapters:
         run.echo(f"preparing dataset {adapter.name}")
         adapter.prepare()
-        _check_poses(config, adapter)
+        _check_poses(run.train, adapter)
     _check_workdir(run.workdir)
     run.store = ResultStore(db_url)
     try:
@@ -425,13 +431,13 @@ def evaluate_untrained(run: RunState) -> None:
 
 def make_context(run: RunState, k: int) -> StageContext:
     """The :class:`StageContext` of stage ``k`` (its callables close over the run's config)."""
-    config, device = run.config, run.device
+    config, device, train = run.config, run.device, run.train
     adapter = run.adapters[k - 1]
-    spe = max(1, adapter.num_train() // config.train.batch_size)
+    spe = max(1, adapter.num_train() // train.batch_size)
 
     def loss_fn(model, batch):
-        return unsupervised_loss(model, batch, config.loss, outlier_removal=config.train.outlier_removal,
-                                 pose_source=config.train.pose)
+        return unsupervised_loss(model, batch, config.loss, outlier_removal=train.outlier_removal,
+                                 pose_source=train.pose)
 
     return StageContext(
         stage=k,
@@ -440,15 +446,16 @@ def make_context(run: RunState, k: int) -> StageContext:
         previous=run.adapters[: k - 1],
         device=device,
         seed=config.seed,
-        batch_size=config.train.batch_size,
+        batch_size=train.batch_size,
         loss_fn=loss_fn,
-        make_optimizer=lambda params: adam(params, config.train.schedule[0].lr),
+        make_optimizer=lambda params: adam(params, train.schedule[0].lr),
         make_batch=lambda a, idx: make_batch(a, idx).to(device),
-        config=config,
+        # the strategy sees the training values the stage uses (``train.per_setting`` applied)
+        config=config if train is config.train else config.model_copy(update={"train": train}),
         progress=run.progress,
         num_stages=len(run.adapters),
-        lr_at=lambda step: lr_at_step(config.train, step, spe),
-        train_crop=lambda a: resolve_crop(a, config.train.crop),
+        lr_at=lambda step: lr_at_step(train, step, spe),
+        train_crop=lambda a: resolve_crop(a, train.crop),
     )
 
 
@@ -506,13 +513,13 @@ def run_stage(run: RunState, k: int) -> None:
     """Train stage ``k`` and evaluate it: before_stage, steps, after_stage, save, evaluate, write.
     The steps continue from stage ``k``'s mid-stage checkpoint when there is one."""
     t0 = time.perf_counter()
-    adapter, config = run.adapters[k - 1], run.config
+    adapter, config, train = run.adapters[k - 1], run.config, run.train
     key = stage_key(run.stage_key, config, adapter, k)
     cached = stage_cache.lookup(run, k)  # this stage's training, if another run did it already
     torch.manual_seed(derive_seed(config.seed, "stage", k))
     ctx = make_context(run, k)
-    run.stream = BatchStream(adapter, config.train.batch_size, config.seed, k,
-                             resolve_crop(adapter, config.train.crop), config.data.num_workers)
+    run.stream = BatchStream(adapter, train.batch_size, config.seed, k,
+                             resolve_crop(adapter, train.crop), config.data.num_workers)
     run.hooks.before_stage(run, k)
     run.strategy.before_stage(ctx)
     if cached is not None:
@@ -524,9 +531,9 @@ def run_stage(run: RunState, k: int) -> None:
             state, path = partial
             _resume_inside(run, ctx, state)
             start, in_stage, history = ctx.step, state.in_stage, state.loss_history
-            n_steps = total_steps(config.train, run.stream.steps_per_epoch)
+            n_steps = total_steps(train, run.stream.steps_per_epoch)
             run.echo(f"stage {k}: resuming at step {start} of {n_steps} from {path}")
-        log = train_stage(run.model, run.strategy, ctx, run.stream, run.optimizer, config.train,
+        log = train_stage(run.model, run.strategy, ctx, run.stream, run.optimizer, train,
                           run.progress, start, interrupts.check, in_stage=in_stage,
                           loss_history=history,
                           on_checkpoint=functools.partial(_save_partial, run, k, key))

@@ -19,11 +19,17 @@ float64 rounding (~1e-12 m; both use the same triangle's plane) with the same in
 in ~11-16 ms at 416 x 512 / 1,500 points and ~90 ms at 320 x 768 / 12,000 points, where Qhull
 itself is most of the cost (~4 ms and ~50 ms). ``scaffold_batch`` runs the samples of a batch in a thread pool (Qhull and
 the large numpy operations release the GIL).
+
+A training stage meets the same frames again every epoch; with a :class:`ScaffoldCache`
+``scaffold_batch`` computes each distinct point map once and returns the stored map after that
+(the same float32 values, so caching changes no number).
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
+from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
 from typing import Literal
 
@@ -35,7 +41,7 @@ from uncle_bench.ops.host import host_value
 
 Fill = Literal["zero", "nearest"]
 
-__all__ = ["Fill", "linear_interpolate", "scaffold_batch"]
+__all__ = ["Fill", "ScaffoldCache", "linear_interpolate", "scaffold_batch"]
 
 # A pixel whose row/column lies within this distance (pixels) of a triangle is inside it.
 _SPAN_EPS = 1e-7
@@ -148,20 +154,88 @@ def _pool() -> ThreadPoolExecutor:
     return _POOL[1]
 
 
-def scaffold_batch(sparse_depth: torch.Tensor, fill: Fill = "zero") -> torch.Tensor:
+class ScaffoldCache:
+    """An LRU store of dense scaffolds keyed by their point map (a BLAKE2 digest of the map's
+    shape, the fill, and the positions and float32 depths of its points), up to ``max_bytes`` of
+    float32 maps (0 = store nothing). Copies and pickles of a cache start empty (the contents
+    are derived data, and a deep-copied model should not hold a second copy of them)."""
+
+    def __init__(self, max_bytes: int = 64 << 20):
+        if max_bytes < 0:
+            raise ValueError(f"ScaffoldCache: max_bytes must be >= 0, got {max_bytes}")
+        self.max_bytes = int(max_bytes)
+        self._maps: OrderedDict[bytes, np.ndarray] = OrderedDict()
+        self._bytes = 0
+        self.hits = 0
+        self.misses = 0
+
+    def __getstate__(self) -> dict:
+        return {"max_bytes": self.max_bytes}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["max_bytes"])
+
+    def __len__(self) -> int:
+        return len(self._maps)
+
+    @staticmethod
+    def key(sparse: np.ndarray, fill: Fill) -> bytes:
+        index = np.flatnonzero(sparse > 0)
+        digest = hashlib.blake2b(digest_size=20)
+        digest.update(f"{sparse.shape}|{fill}".encode())
+        digest.update(index.astype(np.int64).tobytes())
+        digest.update(sparse.ravel()[index].astype(np.float32).tobytes())
+        return digest.digest()
+
+    def get(self, key: bytes) -> np.ndarray | None:
+        dense = self._maps.get(key)
+        if dense is None:
+            self.misses += 1
+            return None
+        self._maps.move_to_end(key)
+        self.hits += 1
+        return dense
+
+    def put(self, key: bytes, dense: np.ndarray) -> None:
+        if dense.nbytes > self.max_bytes or key in self._maps:
+            return
+        self._maps[key] = dense
+        self._bytes += dense.nbytes
+        while self._bytes > self.max_bytes:
+            _, old = self._maps.popitem(last=False)
+            self._bytes -= old.nbytes
+
+    def clear(self) -> None:
+        self._maps.clear()
+        self._bytes = 0
+
+
+def scaffold_batch(
+    sparse_depth: torch.Tensor, fill: Fill = "zero", cache: ScaffoldCache | None = None
+) -> torch.Tensor:
     """Apply :func:`linear_interpolate` to each map of an ``(N, 1, H, W)`` tensor (on the CPU,
     samples in parallel threads), returning a tensor of the same shape, dtype and device. A
-    :func:`~uncle_bench.ops.host.host_value` (recorded/replayed in the Fisher pass's vmap)."""
+    :func:`~uncle_bench.ops.host.host_value` (recorded/replayed in the Fisher pass's vmap). With
+    ``cache``, maps seen before are read from it instead of being interpolated again."""
     if sparse_depth.dim() != 4 or sparse_depth.shape[1] != 1:
         raise ValueError(f"scaffold_batch expects (N, 1, H, W), got {tuple(sparse_depth.shape)}")
-    return host_value(lambda: _scaffold_batch(sparse_depth, fill), like=sparse_depth)
+    return host_value(lambda: _scaffold_batch(sparse_depth, fill, cache), like=sparse_depth)
 
 
-def _scaffold_batch(sparse_depth: torch.Tensor, fill: Fill) -> torch.Tensor:
-    maps = sparse_depth.detach().to("cpu", torch.float32).numpy()
-    if len(maps) > 1:
-        dense_maps = list(_pool().map(lambda m: linear_interpolate(m[0], fill), maps))
+def _scaffold_batch(sparse_depth: torch.Tensor, fill: Fill, cache: ScaffoldCache | None) -> torch.Tensor:
+    maps = [m[0] for m in sparse_depth.detach().to("cpu", torch.float32).numpy()]
+    keys = [ScaffoldCache.key(m, fill) for m in maps] if cache is not None else None
+    dense_maps: list[np.ndarray | None] = [None] * len(maps)
+    if cache is not None:
+        dense_maps = [cache.get(k) for k in keys]
+    todo = [i for i, d in enumerate(dense_maps) if d is None]
+    if len(todo) > 1:
+        results = list(_pool().map(lambda i: linear_interpolate(maps[i], fill), todo))
     else:
-        dense_maps = [linear_interpolate(m[0], fill) for m in maps]
+        results = [linear_interpolate(maps[i], fill) for i in todo]
+    for i, dense in zip(todo, results):
+        dense_maps[i] = dense
+        if cache is not None:
+            cache.put(keys[i], dense)
     dense = np.stack([d[None] for d in dense_maps])
     return torch.from_numpy(dense).to(device=sparse_depth.device, dtype=sparse_depth.dtype)
