@@ -84,6 +84,8 @@ def test_train_per_setting_values_are_validated_and_empty_serialises_as_before()
         smoke(train={"per_setting": {"indoor": {"bogus": 1}}})
     with pytest.raises(ConfigError, match="per_setting"):
         smoke(train={"per_setting": {"underwater": {"batch_size": 2}}})
+    with pytest.raises(ConfigError, match=r"train\.per_setting\.outdoor\.crop must be at least 8x8"):
+        smoke(train={"per_setting": {"outdoor": {"crop": [4, 64]}}})
     # checkpoint_every is not part of a result's identity, in an entry either
     a = smoke(train={"per_setting": {"outdoor": {"checkpoint_every": 3, "batch_size": 2}}})
     b = smoke(train={"per_setting": {"outdoor": {"checkpoint_every": 5, "batch_size": 2}}})

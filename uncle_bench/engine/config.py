@@ -225,8 +225,11 @@ class RunConfig(_Strict):
 
     @model_validator(mode="after")
     def _check(self) -> "RunConfig":
-        if isinstance(self.train.crop, tuple) and min(self.train.crop) < 8:
-            raise ValueError(f"train.crop must be at least 8x8, got {self.train.crop}")
+        for where, train in [("train", self.train)] + [
+            (f"train.per_setting.{s}", self.train.for_setting(s)) for s in self.train.per_setting
+        ]:
+            if isinstance(train.crop, tuple) and min(train.crop) < 8:
+                raise ValueError(f"{where}.crop must be at least 8x8, got {train.crop}")
         return self
 
     def identity(self) -> dict[str, Any]:
