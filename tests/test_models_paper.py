@@ -396,7 +396,7 @@ def test_voiced_scaffold_is_delaunay_linear_interpolation_and_cached():
     assert model.scaffold(sparse, partial)[0].abs().sum() == 0
     uncached = build("voiced", scaffold_cache_mb=0)
     assert torch.equal(uncached.scaffold(sparse, validity), scaffold)
-    assert len(uncached.scaffolder._cache) == 0
+    assert len(uncached.scaffolder.cache) == 0
 
 
 def test_voiced_scaffold_degenerate_inputs_fall_back_to_the_points():

@@ -43,9 +43,7 @@ Official checkpoint (:attr:`VOICEDModel.official_layout`): the depth file holds 
 
 from __future__ import annotations
 
-import hashlib
 import os
-from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
@@ -58,6 +56,7 @@ from uncle_bench.api import Batch
 from uncle_bench.api.ops import (
     LossVariant,
     PoseNet,
+    ScaffoldCache,
     host_value,
     host_values_replayed,
     linear_interpolate,
@@ -112,19 +111,17 @@ class Scaffolder:
     """``(sparse (N,1,H,W), validity (N,1,H,W)) -> scaffold (N,1,H,W)`` on the input's device.
 
     Points are the pixels with ``validity > 0`` (and depth > 0), values their depths; the map is
-    the piecewise-linear Delaunay interpolation, 0 outside the hull. Results are cached (LRU, by
-    a BLAKE2 hash of the point indices, depths and map size) up to ``cache_bytes``.
+    the piecewise-linear Delaunay interpolation, 0 outside the hull. Results are cached in a
+    :class:`~uncle_bench.api.ops.ScaffoldCache` (LRU, keyed by the point map) up to
+    ``cache_bytes``.
     """
 
     def __init__(self, cache_bytes: int = 256 << 20, threads: int | None = None):
         self.cache_bytes = int(cache_bytes)
         self.threads = threads or max(1, min(8, os.cpu_count() or 1))
-        self._cache: OrderedDict[bytes, np.ndarray] = OrderedDict()
-        self._cached_bytes = 0
+        self.cache = ScaffoldCache(self.cache_bytes)
         self._pool: ThreadPoolExecutor | None = None
         self._pool_pid = 0
-        self.hits = 0
-        self.misses = 0
 
     def __getstate__(self):
         return {"cache_bytes": self.cache_bytes, "threads": self.threads}
@@ -132,42 +129,22 @@ class Scaffolder:
     def __setstate__(self, state):
         self.__init__(state["cache_bytes"], state["threads"])
 
-    @staticmethod
-    def _key(points_map: np.ndarray) -> bytes:
-        index = np.flatnonzero(points_map)
-        digest = hashlib.blake2b(digest_size=20)
-        digest.update(np.asarray(points_map.shape, np.int64).tobytes())
-        digest.update(index.astype(np.int64).tobytes())
-        digest.update(points_map.ravel()[index].tobytes())
-        return digest.digest()
+    @property
+    def hits(self) -> int:
+        return self.cache.hits
 
-    def _store(self, key: bytes, dense: np.ndarray) -> None:
-        if self.cache_bytes <= 0 or dense.nbytes > self.cache_bytes:
-            return
-        self._cache[key] = dense
-        self._cached_bytes += dense.nbytes
-        while self._cached_bytes > self.cache_bytes:
-            _, old = self._cache.popitem(last=False)
-            self._cached_bytes -= old.nbytes
+    @property
+    def misses(self) -> int:
+        return self.cache.misses
 
     def clear(self) -> None:
-        self._cache.clear()
-        self._cached_bytes = 0
+        self.cache.clear()
 
     def interpolate(self, maps: list[np.ndarray]) -> list[np.ndarray]:
         """Dense float32 maps for a list of ``(H, W)`` point maps (0 = no point)."""
-        keys = [self._key(m) for m in maps]
-        out: list[np.ndarray | None] = [None] * len(maps)
-        todo = []
-        for i, key in enumerate(keys):
-            hit = self._cache.get(key)
-            if hit is not None:
-                self._cache.move_to_end(key)
-                out[i] = hit
-                self.hits += 1
-            else:
-                todo.append(i)
-                self.misses += 1
+        keys = [ScaffoldCache.key(m, "zero") for m in maps]
+        out: list[np.ndarray | None] = [self.cache.get(key) for key in keys]
+        todo = [i for i, dense in enumerate(out) if dense is None]
         if len(todo) > 1 and self.threads > 1:
             if self._pool is None or self._pool_pid != os.getpid():  # none, or forked copy
                 self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="voiced-scaffold")
@@ -177,7 +154,7 @@ class Scaffolder:
             results = [scaffold_map(maps[i]) for i in todo]
         for i, dense in zip(todo, results):
             out[i] = dense
-            self._store(keys[i], dense)
+            self.cache.put(keys[i], dense)
         return out  # type: ignore[return-value]
 
     @staticmethod

@@ -96,3 +96,35 @@ def parse_options(
     except ValidationError as exc:
         lines = validation_lines(exc, field)
         raise OptionsError("\n".join([f"{kind} {name!r}: invalid {field}:", *lines])) from None
+
+
+# --------------------------------------------------------------------------------------------
+# Values per model setting (``loss.per_setting``, ``train.per_setting``)
+# --------------------------------------------------------------------------------------------
+
+ModelT = TypeVar("ModelT", bound=BaseModel)
+
+
+def for_setting(obj: ModelT, setting: str | None) -> ModelT:
+    """``obj`` with ``obj.per_setting[setting]`` applied: a new, validated model of the same
+    class whose named fields take the entry's values and whose ``per_setting`` is empty;
+    ``obj`` itself when there is no entry (or ``setting`` is ``None``)."""
+    values = obj.per_setting.get(setting) if setting is not None else None
+    if not values:
+        return obj
+    base = obj.model_dump()
+    base.pop("per_setting", None)
+    return type(obj)(**{**base, **values})
+
+
+def check_per_setting(obj: BaseModel) -> None:
+    """Raise ``ValueError`` naming ``per_setting.<setting>`` and the field when an entry of
+    ``obj.per_setting`` holds ``per_setting`` itself or a value its class refuses."""
+    for setting, values in obj.per_setting.items():
+        if "per_setting" in values:
+            raise ValueError(f"per_setting.{setting} cannot hold per_setting")
+        try:
+            for_setting(obj, setting)
+        except ValidationError as exc:
+            lines = "; ".join(line.strip() for line in validation_lines(exc))
+            raise ValueError(f"per_setting.{setting}: {lines}") from None

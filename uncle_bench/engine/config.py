@@ -27,7 +27,7 @@ from pydantic import (
     model_validator,
 )
 
-from uncle_bench.core.options import validation_lines
+from uncle_bench.core.options import check_per_setting, for_setting, validation_lines
 from uncle_bench.ops.losses import LossWeights
 
 
@@ -121,25 +121,13 @@ class TrainConfig(_Strict):
 
     @model_validator(mode="after")
     def _check_per_setting(self) -> "TrainConfig":
-        for setting, values in self.per_setting.items():
-            if "per_setting" in values:
-                raise ValueError(f"per_setting.{setting} cannot hold per_setting")
-            try:
-                self.for_setting(setting)
-            except ValidationError as exc:
-                lines = "; ".join(line.strip() for line in validation_lines(exc))
-                raise ValueError(f"per_setting.{setting}: {lines}") from None
+        check_per_setting(self)
         return self
 
     def for_setting(self, setting: str | None) -> "TrainConfig":
         """This configuration with ``per_setting[setting]`` applied (``self`` when there is
         none): what a run whose model has that setting trains with."""
-        values = self.per_setting.get(setting) if setting is not None else None
-        if not values:
-            return self
-        base = self.model_dump()
-        base.pop("per_setting", None)
-        return TrainConfig(**{**base, **values})
+        return for_setting(self, setting)
 
     @model_serializer(mode="wrap")
     def _omit_empty_per_setting(self, handler):

@@ -50,12 +50,12 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
-    ValidationError,
     model_serializer,
     model_validator,
 )
 
 from uncle_bench.core.interfaces import DepthModel
+from uncle_bench.core.options import check_per_setting, for_setting
 from uncle_bench.core.samples import Batch
 from uncle_bench.ops.geometry import warp
 
@@ -333,26 +333,12 @@ class LossWeights(BaseModel):
 
     @model_validator(mode="after")
     def _check_per_setting(self) -> "LossWeights":
-        for setting, values in self.per_setting.items():
-            if "per_setting" in values:
-                raise ValueError(f"per_setting.{setting} cannot hold per_setting")
-            try:
-                self.for_setting(setting)
-            except ValidationError as exc:
-                lines = "; ".join(
-                    f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors()
-                )
-                raise ValueError(f"per_setting.{setting}: {lines}") from None
+        check_per_setting(self)
         return self
 
     def for_setting(self, setting: str | None) -> "LossWeights":
         """These weights with ``per_setting[setting]`` applied (``self`` when there is none)."""
-        values = self.per_setting.get(setting) if setting is not None else None
-        if not values:
-            return self
-        base = self.model_dump()
-        base.pop("per_setting", None)
-        return LossWeights(**{**base, **values})
+        return for_setting(self, setting)
 
     @model_serializer(mode="wrap")
     def _omit_default_variant(self, handler):
