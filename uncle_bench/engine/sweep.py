@@ -365,7 +365,7 @@ def run_task(spec: Mapping[str, Any]) -> dict[str, Any]:
                         runner.as_progress(None), runner.RunHooks())
     for adapter in run.adapters:
         adapter.prepare()
-        runner._check_poses(config, adapter)
+        runner._check_poses(run.train, adapter)
     runner._check_workdir(run.workdir)
     collector = _Collector()
     run.store = collector
