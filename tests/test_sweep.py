@@ -123,6 +123,25 @@ def test_local_and_ray_executors_give_the_rows_of_plain_runs(tmp_path):
     print(f"\nsmall sweep wall time: local {local_s:.1f} s, ray {ray_s:.1f} s")
 
 
+def test_a_sweep_trains_with_the_train_per_setting_values(tmp_path):
+    config = {**TINY["config"], "train": {**TINY["config"]["train"],
+                                          "per_setting": {"indoor": {"schedule": [{"lr": 1.0e-3, "until": 2}]}}}}
+    plan, result, _, where = _sweep(tmp_path, LocalExecutor(workers=1), "per-setting",
+                                    strategies=["finetune"], config=config)
+    assert result.ok, result.failed_tasks
+    (cell,) = plan.cells
+    store = ResultStore(str(where / "r.sqlite"))
+    try:
+        assert [s["steps"] for s in store.stages(cell.run_id)[1:]] == [2, 2]  # the entry's, not 3
+    finally:
+        store.close()
+    db = tmp_path / "plain.sqlite"
+    run_sequence(cell.config, db_url=str(db), workdir=tmp_path / "plain",
+                 registry=__import__("sweep_registry").registry())
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "run_id"} for r in rows]  # noqa: E731
+    assert strip(_rows(db)[0]) == strip(_rows(where / "r.sqlite")[0])
+
+
 def test_a_failing_task_is_retried_then_failed_and_the_rest_goes_on(tmp_path):
     plan, result, _, where = _sweep(
         tmp_path, LocalExecutor(workers=2), "fail", registry="sweep_registry:failing_registry",
