@@ -262,6 +262,22 @@ def test_contract_registry_holds_the_tiny_plugins_and_the_authors_own():
     assert registry.names("strategies") == ["ewc-like"]
 
 
+def test_make_context_applies_the_models_train_per_setting_entry_as_a_run_does():
+    from uncle_bench.api.testing import tiny_config
+
+    config = tiny_config()
+    config = config.model_copy(update={"train": type(config.train)(**{
+        **config.train.model_dump(),
+        "per_setting": {"indoor": {"schedule": [{"lr": 5e-4, "until": 4}], "crop": "none"}},
+    })})
+    ctx = make_context(stage=1, config=config)  # the tiny model is indoor
+    assert ctx.lr_at(0) == 5e-4 and ctx.train_crop(ctx.dataset) is None
+    assert ctx.make_optimizer(ctx.model.parameters()).param_groups[0]["lr"] == 5e-4
+    assert ctx.config.train.per_setting == {}
+    outdoor = make_context(TinyModel("outdoor"), stage=1, config=config)
+    assert outdoor.lr_at(0) == 1e-3 and outdoor.train_crop(outdoor.dataset) == (16, 24)
+
+
 def test_make_context_is_a_runner_like_context_for_unit_testing_hooks():
     rng = torch.get_rng_state()
     ctx = make_context(stage=1, seed=3)

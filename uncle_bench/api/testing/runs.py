@@ -96,7 +96,8 @@ def make_context(model: DepthModel | None = None, *, stage: int = 1,
     :param datasets: adapters, prepared here (default: fresh ``TinyA``, ``TinyB``, ``TinyC``).
     :param seed: ``ctx.seed``.
     :param batch_size: ``ctx.batch_size`` (also ``train.batch_size`` of the default config).
-    :param config: the run configuration the callables follow (default: :func:`tiny_config`).
+    :param config: the run configuration the callables follow (default: :func:`tiny_config`),
+        with its ``train.per_setting`` entry for the model's setting applied, as in a run.
     :return: the context: the run's real loss closure (``unsupervised_loss`` with the config's
         weights, outlier removal and pose source), ``make_batch`` (full frames), ``make_optimizer``
         (Adam at the first learning rate), ``lr_at``, ``train_crop``, ``progress`` (silent).
@@ -112,6 +113,9 @@ def make_context(model: DepthModel | None = None, *, stage: int = 1,
             torch.manual_seed(derive_seed(seed, "model-init"))
             model = TinyModel(datasets[0].setting)
     device = torch.device("cpu")
+    train = config.train.for_setting(getattr(model, "setting", None))
+    if train is not config.train:  # as the runner: the model's train.per_setting entry applied
+        config = config.model_copy(update={"train": train})
 
     def loss_fn(m, batch):
         return unsupervised_loss(m, batch, config.loss,
