@@ -1,0 +1,168 @@
+"""Ranks with uncertainty (:mod:`uncle_bench.evaluation.ranking`) on constructed seeds, and the
+views it feeds: ``report --table ranks`` and the paper tables of ``report --format md``."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from uncle_bench.evaluation.ranking import (
+    RESAMPLE_SEED,
+    RESAMPLES,
+    EntryRank,
+    best_entries,
+    bootstrap_interval,
+    paired_interval,
+    rank_entries,
+)
+
+
+def _by_name(ranks):
+    return {r.name: r for r in ranks}
+
+
+def _numpy_interval(values, n_resamples=RESAMPLES, seed=RESAMPLE_SEED):
+    """The documented formula, written out with numpy alone."""
+    x = np.asarray(values, dtype=float)
+    idx = np.random.default_rng(seed).integers(0, len(x), size=(n_resamples, len(x)))
+    means = x[idx].mean(axis=1)
+    return tuple(np.percentile(means, [2.5, 97.5]))
+
+
+# -- intervals -------------------------------------------------------------------------------
+
+
+def test_the_interval_is_the_documented_percentile_bootstrap():
+    values = [29.09, 35.52, 27.40, 31.0]
+    assert bootstrap_interval(values) == _numpy_interval(values)
+    # the entry's interval uses its seeds in ascending order, whatever the mapping's order
+    (r,) = rank_entries({"finetune": {2: 27.40, 0: 29.09, 3: 31.0, 1: 35.52}})
+    assert (r.low, r.high) == _numpy_interval(values)
+    assert r.mean == pytest.approx(np.mean(values)) and r.n == 4
+    # another resampling seed gives other numbers (the seed is used)
+    six = values + [24.3, 33.1]
+    assert bootstrap_interval(six, seed=1) == _numpy_interval(six, seed=1)
+    assert bootstrap_interval(six, seed=1) != bootstrap_interval(six)
+
+
+def test_hand_checkable_intervals():
+    # identical values: a point
+    assert bootstrap_interval([4.5, 4.5, 4.5, 4.5]) == (4.5, 4.5)
+    # two seeds {0, 1}: resample means 0, 0.5, 1 with probability 1/4, 1/2, 1/4 -> [0, 1]
+    assert bootstrap_interval([0.0, 1.0]) == (0.0, 1.0)
+    # three seeds: each constant resample has probability 1/27 > 2.5 % -> [min, max]
+    assert bootstrap_interval([1.0, 5.0, 2.0]) == (1.0, 5.0)
+    # one seed: no interval
+    (one,) = rank_entries({"a": {0: 3.0}})
+    assert one.mean == 3.0 and math.isnan(one.low) and math.isnan(one.high)
+
+
+def test_same_input_same_output_and_independent_of_the_other_entries():
+    entries = {"a": {0: 1.0, 1: 2.0, 2: 2.5, 3: 0.5}, "b": {0: 3.0, 1: 2.2, 2: 4.0, 3: 1.0},
+               "c": {0: 9.0}}
+    first, second = rank_entries(entries), rank_entries(dict(entries))
+    assert first == second
+    alone = rank_entries({"a": entries["a"]})[0]
+    assert (alone.low, alone.high) == (first[0].low, first[0].high)
+
+
+# -- ranks and bold ----------------------------------------------------------------------------
+
+
+def test_a_clear_winner_is_ranked_one_alone_and_bolded():
+    ranks = rank_entries({"ewc": {0: 19.2, 1: 20.1, 2: 18.7},
+                          "finetune": {0: 29.1, 1: 35.5, 2: 27.4},
+                          "lwf": {0: 31.0, 1: 34.0, 2: 30.0}})
+    got = {r.name: (r.rank_lo, r.rank_hi, r.rank_text) for r in ranks}
+    # finetune and lwf: lwf is worse at seeds 0 and 2 but better at seed 1, so they tie
+    assert got == {"ewc": (1, 1, "1"), "finetune": (2, 3, "2-3"), "lwf": (2, 3, "2-3")}
+    assert best_entries(ranks) == ["ewc"]
+
+
+def test_a_tie_shares_the_rank_and_nothing_is_bolded_alone():
+    # a is better at seeds 0 and 1, b at seed 2: the paired interval contains 0
+    ranks = rank_entries({"a": {0: 1.0, 1: 2.0, 2: 3.0}, "b": {0: 2.0, 1: 3.0, 2: 1.0}})
+    assert [r.rank_text for r in ranks] == ["1-2", "1-2"]
+    assert best_entries(ranks) == []
+    low, high = paired_interval({0: 1.0, 1: 2.0, 2: 3.0}, {0: 2.0, 1: 3.0, 2: 1.0})
+    assert low < 0 < high and (low, high) == (-1.0, 2.0)  # three seeds: [min d, max d]
+
+
+def test_fewer_than_three_seeds_is_listed_unranked_with_the_reason():
+    ranks = _by_name(rank_entries({"a": {0: 1.0, 1: 1.1, 2: 0.9}, "b": {0: 5.0, 1: 6.0},
+                                   "c": {0: math.nan, 1: 2.0, 2: math.nan}, "d": {}}))
+    assert list(ranks) == ["a", "b", "c", "d"]  # the input's order, every entry listed
+    for name in "bcd":
+        assert ranks[name].ranked is False and ranks[name].rank_lo is None
+        assert ranks[name].rank_text == ""
+    assert ranks["b"].reason == ranks["c"].reason == "needs >= 3 seeds"
+    assert ranks["c"].n == 1 and ranks["d"].reason == "no value" and math.isnan(ranks["d"].mean)
+    # a alone is ranked: rank 1 of 1, but one ranked entry is no winner to bold
+    assert ranks["a"].ranked and ranks["a"].rank_text == "1" and ranks["a"].reason == ""
+    assert best_entries(ranks.values()) == []
+    assert (ranks["b"].low, ranks["b"].high) == (5.0, 6.0)  # two seeds still get an interval
+
+
+def test_paired_seeds_tell_apart_what_marginal_intervals_cannot():
+    # the seeds move both methods together; a is 1 below b at every seed
+    a = {0: 10.0, 1: 20.0, 2: 30.0, 3: 40.0}
+    b = {s: v + 1.0 for s, v in a.items()}
+    ra, rb = rank_entries({"a": a, "b": b})
+    assert ra.high > rb.low  # the marginal intervals overlap (by far)
+    assert paired_interval(a, b) == (-1.0, -1.0)
+    assert (ra.rank_text, rb.rank_text) == ("1", "2") and best_entries([ra, rb]) == ["a"]
+    # only common seeds pair: b without seeds 0, 1 has two seeds in common with a -> a tie
+    b_short = {0: 11.0, 1: 21.0, 5: 99.0}
+    assert paired_interval(a, b_short) is None
+    assert [r.rank_text for r in rank_entries({"a": a, "b": b_short})] == ["1-2", "1-2"]
+
+
+def test_higher_is_better_reverses_the_comparisons_not_the_numbers():
+    entries = {"a": {0: 1.0, 1: 2.0, 2: 3.0}, "b": {0: 5.0, 1: 6.0, 2: 7.0}}
+    low = _by_name(rank_entries(entries))
+    high = _by_name(rank_entries(entries, lower_is_better=False))
+    assert (low["a"].rank_text, low["b"].rank_text) == ("1", "2")
+    assert (high["a"].rank_text, high["b"].rank_text) == ("2", "1")
+    assert (high["a"].low, high["a"].high, high["a"].mean) == (1.0, 3.0, 2.0)
+    assert paired_interval(entries["a"], entries["b"], lower_is_better=False) == (4.0, 4.0)
+
+
+def test_rank_intervals_of_a_chain():
+    # a < b < c at every seed, d equals c at seed 0 and ties with c
+    ranks = rank_entries({"a": {0: 1.0, 1: 1.0, 2: 1.0}, "b": {0: 2.0, 1: 2.0, 2: 2.5},
+                          "c": {0: 3.0, 1: 3.5, 2: 3.0}, "d": {0: 3.0, 1: 3.0, 2: 4.0}})
+    assert [r.rank_text for r in ranks] == ["1", "2", "3-4", "3-4"]
+    assert all(isinstance(r, EntryRank) for r in ranks)
+
+
+@pytest.mark.parametrize("entries, message", [
+    ({"ewc": {0: "12"}}, "entry 'ewc': seed 0 has score '12', expected a number"),
+    ({"ewc": {0: True}}, "entry 'ewc': seed 0 has score True, expected a number"),
+    ({"ewc": [1.0, 2.0]}, "entry 'ewc': expected a mapping seed -> score, got list"),
+])
+def test_bad_scores_are_named(entries, message):
+    with pytest.raises(ValueError) as err:
+        rank_entries(entries)
+    assert str(err.value) == message
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"level": 1.0}, "interval level must be in (0, 1), got 1.0"),
+    ({"resamples": 0}, "resamples must be a positive integer, got 0"),
+    ({"min_seeds": 1}, "min_seeds must be an integer >= 2, got 1"),
+])
+def test_bad_settings_are_named(kwargs, message):
+    with pytest.raises(ValueError) as err:
+        rank_entries({"a": {0: 1.0}}, **kwargs)
+    assert str(err.value) == message
+
+
+def test_the_ranking_module_does_not_load_torch():
+    code = "import sys, uncle_bench.evaluation.ranking; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "False"
