@@ -1,5 +1,6 @@
-"""The paper's tables from a database of known rows: numbers (mean, sd, n), bold per column by
-the metric's direction, units, never mixing setups, and each format (LaTeX against a golden file).
+"""The paper's tables from a database of known rows: numbers (mean, sd, n, interval), ranks and
+bold per column by the metric's direction, units, never mixing setups, and each format (LaTeX
+against a golden file).
 
 The database (:func:`_database`), sequence ``toy_seq-abc`` over ``toy_a -> toy_b -> toy_c``; a
 run's MAE matrix has ``d`` on the diagonal a_j^j and ``later`` below it (a_j^k, j < k), RMSE is
@@ -90,6 +91,29 @@ def _database(path: Path) -> str:
     _add_run(store, "kbnet", "finetune", 0, 200, 200, scale={"irmse": 0.01})
     _add_run(store, "voiced", "finetune", 2, 100, 100, threads=1)
     _add_run(store, "voiced", "ewc", 1, 50, 50, status="failed", stages=1)
+    store.close()
+    return str(path)
+
+
+def _ranked_database(path: Path) -> str:
+    """Three seeds per row, so that rows are ranked (AF %, AP MAE per seed):
+
+    | row | seed 0 | seed 1 | seed 2 |
+    |---|---|---|---|
+    | voiced finetune (d 100; later 110, 130, 120) | 10, 105 | 30, 115 | 20, 110 |
+    | voiced ewc (d 120; later 108, 109, 110) | -10, 114 | -9.17, 114.5 | -8.33, 115 |
+    | kbnet finetune (d 200, later 200; iRMSE 0.01x) | 0, 200 | 0, 200 | 0, 200 |
+
+    AF: ewc is below both others at every seed, kbnet below finetune -> 1, 2, 3. AP MAE:
+    finetune beats ewc at seeds 0 and 2, ewc finetune at seed 1 -> both "1-2", kbnet 3.
+    """
+    store = ResultStore(str(path))
+    for seed, later in enumerate((110, 130, 120)):
+        _add_run(store, "voiced", "finetune", seed, 100, later)
+    for seed, later in enumerate((108, 109, 110)):
+        _add_run(store, "voiced", "ewc", seed, 120, later)
+    for seed in range(3):
+        _add_run(store, "kbnet", "finetune", seed, 200, 200, scale={"irmse": 0.01})
     store.close()
     return str(path)
 
@@ -193,17 +217,48 @@ def test_a_repeated_seed_counts_once(db):
     assert row.cell("average_performance.mae").mean == pytest.approx(110.0)
 
 
-def test_bold_is_the_best_per_column_by_direction(tables):
-    table = tables[1]
+def test_fewer_than_three_seeds_are_listed_unranked_and_never_bold(tables):
+    for table in tables:
+        for row in table.rows:
+            for cell in row.cells.values():
+                assert not cell.best and cell.rank_text == ""
+                assert cell.rank.ranked is False and cell.rank.reason == "needs >= 3 seeds"
+    # two seeds still have an interval: AP MAE 105, 115 -> resample means 105, 110, 115
+    ap = _row(tables[1], "voiced", "finetune").cell("average_performance.mae")
+    assert (ap.low, ap.high) == (105.0, 115.0) and ap.interval_text == "[105.00, 115.00]"
+    assert _row(tables[1], "voiced", "ewc").cell("average_performance.mae").interval_text == ""
+
+
+def test_ranks_and_bold_per_column_by_direction(tmp_path):
+    (table,) = build_tables(*_read(_ranked_database(tmp_path / "ranked.sqlite")))
+    rows = [(r.model, r.strategy) for r in table.rows]
+    ranks = {c.key: [r.cell(c).rank_text for r in table.rows] for c in table.columns}
     best = {c.key: [(r.model, r.strategy) for r in table.best(c)] for c in table.columns}
+    assert rows == [("voiced", "finetune"), ("voiced", "ewc"), ("kbnet", "finetune")]
     for metric in SCALE:
-        # forgetting: -10 % (the earlier errors fell) beats 0 % and 20 %
+        # forgetting: negative (the earlier errors fell) beats 0 % and 10-30 % at every seed
+        assert ranks[f"average_forgetting_pct.{metric}"] == ["3", "1", "2"]
         assert best[f"average_forgetting_pct.{metric}"] == [("voiced", "ewc")]
-    for group in ("average_performance", "spto"):
-        for metric in ("mae", "rmse", "imae"):
-            assert best[f"{group}.{metric}"] == [("voiced", "finetune")]
-        assert best[f"{group}.irmse"] == [("kbnet", "finetune")]  # kbnet's tiny iRMSE
-    assert not any(c.best for r in tables[0].rows for c in r.cells.values())  # a single row
+    for metric in ("mae", "rmse", "imae"):
+        # finetune's AP is lower on average (110 < 114.5) but not at every seed: no bold
+        assert ranks[f"average_performance.{metric}"] == ["1-2", "1-2", "3"]
+        assert best[f"average_performance.{metric}"] == []
+    assert ranks["average_performance.irmse"] == ["2-3", "2-3", "1"]  # kbnet's tiny iRMSE
+    assert best["average_performance.irmse"] == [("kbnet", "finetune")]
+    assert table.rank_by == "average_performance.mae"
+    assert [table.rank(r).rank_text for r in table.rows] == ["1-2", "1-2", "3"]
+    # the formats bold what the ranking names and show the rank column
+    latex = render_tables([table], "latex").splitlines()
+    ewc = next(ln for ln in latex if ln.startswith(" & ewc & 3"))
+    assert ewc.split(" & ")[3:5] == ["1--2", r"\textbf{-9.17 [-10.00, -8.33]}"]
+    finetune = next(ln for ln in latex if ln.startswith("voiced & finetune & 3"))
+    assert finetune.split(" & ")[8] == "110.00 [105.00, 115.00]"  # the lower AP mean, tied
+    html = render_html_table(table)
+    assert re.search(r'<td class="num first best" [^>]*data-rank="1"><strong>-9.17 ', html)
+    assert re.search(r'<td class="num first" [^>]*data-rank="1-2">110.00 ', html)
+    assert html.count('<td class="num rank" data-value="1">1-2</td>') == 2
+    with pytest.raises(TableError, match="rank_by 'ap.mae': expected a column key"):
+        build_tables(*_read(_ranked_database(tmp_path / "r2.sqlite")), rank_by="ap.mae")
 
 
 def test_columns_groups_and_units(tables):
@@ -247,17 +302,18 @@ def test_latex_matches_the_golden_file(tables):
 def test_latex_booktabs_bold_units_and_escaping(tables):
     text = render_tables(tables, "latex")
     assert text.count(r"\toprule") == text.count(r"\bottomrule") == 2
-    assert r"\cmidrule(lr){4-7} \cmidrule(lr){8-11} \cmidrule(lr){12-15}" in text
+    assert r"\cmidrule(lr){5-8} \cmidrule(lr){9-12} \cmidrule(lr){13-16}" in text
     assert r"\multicolumn{4}{c}{Average Forgetting (\%)}" in text
     assert r"MAE (mm) & RMSE (mm) & iMAE (1/km) & iRMSE (1/km)" in text
     assert r"toy\_seq-abc" in text and "toy_seq" not in text.replace(r"toy\_seq", "")
     lines = [ln for ln in text.splitlines() if ln.startswith("voiced & finetune & 2")]
     assert len(lines) == 1
     cells = [c.strip() for c in lines[0].removesuffix(r"\\").split("&")]
-    assert cells[3] == r"20.00$\pm$14.14"  # AF MAE, not the best
-    assert cells[7] == r"\textbf{110.00$\pm$7.07}"  # AP MAE, the best
+    assert cells[3] == "--"  # the rank: two seeds are not ranked
+    assert cells[4] == "20.00 [10.00, 30.00]"  # AF MAE, mean [95 % interval]
+    assert cells[8] == "110.00 [105.00, 115.00]"  # AP MAE: lowest mean, but not ranked: not bold
     ewc = [ln for ln in text.splitlines() if ln.startswith(" & ewc & 1")][0]
-    assert ewc.split(" & ")[3] == r"\textbf{-10.00}"
+    assert ewc.split(" & ")[4] == "-10.00"  # one seed: no interval, no bold
     assert latex_escape("a_b&c%d$e#f{g}~^\\") == (
         r"a\_b\&c\%d\$e\#f\{g\}\textasciitilde{}\textasciicircum{}\textbackslash{}")
 
@@ -266,11 +322,15 @@ def test_markdown_has_units_bold_and_the_seed_count(tables):
     text = render_tables(tables, "md")
     assert text.count(f"### {SEQUENCE}") == 2
     header = [ln for ln in text.splitlines() if ln.startswith("| Model")][0]
-    assert "| n |" in header and "AF MAE (%)" in header and "AP iRMSE (1/km)" in header
+    assert "| n | Rank (AP MAE) |" in header and "AF MAE (%)" in header
+    assert "AP iRMSE (1/km)" in header
     assert "SPTO RMSE (mm)" in header
     row = [ln for ln in text.splitlines() if ln.startswith("| voiced | finetune | 2 |")][0]
     cells = [c.strip() for c in row.strip("|").split("|")]
-    assert cells[3] == "20.00 ± 14.14" and cells[7] == "**110.00 ± 7.07**"
+    assert cells[3] == "needs >= 3 seeds"
+    assert cells[4] == "20.00 [10.00, 30.00]" and cells[8] == "110.00 [105.00, 115.00]"
+    body = [ln for ln in text.splitlines() if ln.startswith(("| voiced", "| kbnet"))]
+    assert len(body) == 4 and not any("**" in ln for ln in body)  # no row has 3 seeds: no bold
     assert "| kbnet | finetune | 1 |" in text
     assert markdown_escape("a|b*c _d") == r"a\|b\*c \_d" and markdown_escape("nyu_v2") == "nyu_v2"
 
@@ -285,6 +345,8 @@ def test_tidy_csv_has_one_line_per_cell(tables):
     assert float(ap["mean"]) == pytest.approx(22.0) and float(ap["sd"]) == pytest.approx(
         math.sqrt(50) * 0.2)
     assert ap["n"] == "2" and ap["unit"] == "1/km" and ap["best"] == "false"
+    assert (float(ap["low"]), float(ap["high"])) == pytest.approx((21.0, 23.0))
+    assert ap["rank"] == "" and ap["rank_note"] == "needs >= 3 seeds"
     assert ap["seeds"] == "0 1" and ap["preset"] == "smoke" and ap["harness_version"] == "0.1.0"
     single = [r for r in records if r["num_threads"] == "1"]
     assert {r["sd"] for r in single} == {""} and {r["n"] for r in single} == {"1"}
@@ -295,9 +357,12 @@ def test_html_is_self_contained_with_bold_and_sort_values(tables):
     assert text.startswith("<!DOCTYPE html>") and "<style>" in text
     assert "http" not in text and "<script" not in text and "<link" not in text
     assert text.count("<table") == 2
-    best = re.search(r'<td class="num first best" data-value="([^"]+)"><strong>-10.00</strong></td>',
-                     text)
-    assert best and float(best.group(1)) == pytest.approx(-10.0)  # AF MAE of ewc, unrounded
+    cell = re.search(r'<td class="num first" data-value="([^"]+)" data-low="([^"]+)" '
+                     r'data-high="([^"]+)" data-rank="">20.00 <small>\[10.00, 30.00\]</small></td>',
+                     text)  # AF MAE of voiced finetune: unrounded mean and interval
+    assert cell and [float(x) for x in cell.groups()] == pytest.approx([20.0, 10.0, 30.0])
+    assert '<td class="num rank" data-value="">needs &gt;= 3 seeds</td>' in text
+    assert "<tbody>" in text and not re.search(r"<td[^>]*><strong>", text)  # < 3 seeds: no bold
     assert "Average Forgetting (%)" in text and "iRMSE (1/km)" in text
     fragment = render_html_table(tables[1])
     assert fragment.startswith("<table") and fragment.rstrip().endswith("</table>")

@@ -166,3 +166,82 @@ def test_the_ranking_module_does_not_load_torch():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
+
+
+# -- the views: report --table ranks, the paper tables, the seed table ------------------------
+
+
+@pytest.fixture
+def ranked_db(tmp_path):
+    from test_paper_tables import _ranked_database
+
+    return _ranked_database(tmp_path / "ranked.sqlite")
+
+
+def _report(db, *args):
+    from typer.testing import CliRunner
+
+    from uncle_bench.cli import app
+
+    result = CliRunner().invoke(app, ["report", "--db", db, *args])
+    assert result.exit_code == 0, result.output
+    return result.stdout
+
+
+def test_report_ranks_lists_each_strategy_with_interval_and_rank(ranked_db):
+    import csv
+    import io
+
+    records = list(csv.DictReader(io.StringIO(_report(ranked_db, "--table", "ranks"))))
+    voiced = {(r["ranked_by"], r["strategy"]): r for r in records if r["model"] == "voiced"}
+    # AF MAE: ewc's forgetting is below finetune's at every seed -> 1 and 2
+    assert [(k[1], voiced[k]["rank"]) for k in voiced if k[0] == "af_mae"] == [
+        ("ewc", "1"), ("finetune", "2")]
+    # AP MAE: finetune is lower at seeds 0 and 2, ewc at seed 1 -> a shared rank (by name)
+    assert [(k[1], voiced[k]["rank"]) for k in voiced if k[0] == "ap_mae"] == [
+        ("ewc", "1-2"), ("finetune", "1-2")]
+    finetune = voiced[("ap_mae", "finetune")]
+    assert finetune["n"] == "3" and float(finetune["mean"]) == pytest.approx(110.0)
+    assert (float(finetune["low"]), float(finetune["high"])) == (105.0, 115.0)  # [min, max]
+    assert finetune["kendall_tau_mean"] and finetune["seeds"] == "0,1,2"  # stability kept
+    # the same numbers as the function on the per-seed values
+    expected = _by_name(rank_entries({"ewc": {0: 114.0, 1: 114.5, 2: 115.0},
+                                      "finetune": {0: 105.0, 1: 115.0, 2: 110.0}}))
+    assert [voiced[("ap_mae", n)]["rank"] for n in expected] == [
+        r.rank_text for r in expected.values()]
+    md = _report(ranked_db, "--table", "ranks", "--format", "markdown")
+    assert "| rank | rank_note |" in md.splitlines()[0]
+
+
+def test_report_md_bolds_only_a_significant_best(ranked_db):
+    text = _report(ranked_db, "--format", "md")
+    header = next(ln for ln in text.splitlines() if ln.startswith("| Model"))
+    assert "| n | Rank (AP MAE) | AF MAE (%) |" in header
+    rows = {tuple(c.strip() for c in ln.strip("|").split("|")[:2]): [
+        c.strip() for c in ln.strip("|").split("|")]
+        for ln in text.splitlines() if ln.startswith(("| voiced", "| kbnet"))}
+    ewc, finetune = rows[("voiced", "ewc")], rows[("voiced", "finetune")]
+    assert ewc[2:5] == ["3", "1-2", "**-9.17 [-10.00, -8.33]**"]  # AF MAE: rank 1 alone, bold
+    assert finetune[4] == "20.00 [10.00, 30.00]"
+    # AP MAE: finetune has the lowest mean (110 < 114.5) but ties with ewc: bold for neither
+    assert finetune[8] == "110.00 [105.00, 115.00]" and ewc[8] == "114.50 [114.00, 115.00]"
+    assert rows[("kbnet", "finetune")][3] == "3"
+
+
+def test_the_seed_table_has_the_bootstrap_interval(ranked_db):
+    from test_paper_tables import _read
+
+    from uncle_bench.reporting.tables import seed_table
+
+    table = seed_table(*_read(ranked_db))
+    row = table[(table["strategy"] == "finetune") & (table["model"] == "voiced")
+                & (table["metric"] == "mae")].iloc[0]
+    # AF 10, 30, 20 % over seeds 0, 1, 2: three seeds -> [min, max]
+    assert (row["average_forgetting_pct_low"], row["average_forgetting_pct_high"]) == \
+        pytest.approx((10.0, 30.0))
+    assert row["average_performance"] == pytest.approx(110.0) and row["seeds"] == 3
+    # SPTO per seed: S = (2 later + 100) / 3 (final-model errors), P = 100 (the diagonal)
+    spto = [2 * s * 100 / (s + 100) for s in ((2 * later + 100) / 3 for later in (110, 130, 120))]
+    assert (row["spto_low"], row["spto_high"]) == pytest.approx(_numpy_interval(spto))
+    one = seed_table(*_read(ranked_db))  # deterministic: the same table again
+    assert one.equals(table)

@@ -20,11 +20,14 @@ from uncle_bench.engine.config import RunConfig
 from uncle_bench.engine.identity import stage_key, training_key
 from uncle_bench.engine.runner import run_sequence
 from uncle_bench.engine.validation import HeldOut, held_out_indices, validation_count
+from uncle_bench.evaluation.cl_metrics import average_performance
 from uncle_bench.reporting.paper_table import build_tables
 from uncle_bench.reporting.selection import (
+    RANKS_COLUMNS,
     kendall_tau,
     mean_ranks,
     rank_stability,
+    ranks_table,
     select_hyperparameters,
 )
 from uncle_bench.results.bundle import bundle_runs
@@ -342,10 +345,20 @@ def test_a_stable_ranking_has_tau_one_and_an_unstable_one_says_so():
     r = {x.cl_metric: x for x in rank_stability(rows, runs)}["average_performance"]
     assert r.identical is False and r.order(1) == ("a", "c", "b")
     assert r.tau_mean == pytest.approx((1 / 3 + 1 + 1 / 3) / 3) and r.tau_min == pytest.approx(1 / 3)
+    # ranks with uncertainty: a is below b and c at every seed; b and c swap at seed 1
+    ranking = {x.name: x for x in r.ranking}
+    assert {n: x.rank_text for n, x in ranking.items()} == {"a": "1", "b": "2-3", "c": "2-3"}
+    assert ranking["a"].n == 3 and ranking["a"].mean == pytest.approx(
+        np.mean([average_performance([[100.0, 0.0], [100.0 + 10.0 * s, s]]) for s in (1.0, 1.5, 0.5)]))
+    table = ranks_table([r])
+    assert list(table.columns) == RANKS_COLUMNS
+    assert list(table["strategy"]) == ["a", "b", "c"] and list(table["rank"]) == ["1", "2-3", "2-3"]
+    assert list(table["kendall_tau_min"]) == pytest.approx([1 / 3] * 3)
     # one seed only: reported, not ranked
     rows, runs = _strategy_rows({0: stable[0]})
     one = rank_stability(rows, runs)[0]
     assert one.identical is None and math.isnan(one.tau_mean) and "two" in one.note
+    assert {(x.n, x.rank_text, x.reason) for x in one.ranking} == {(1, "", "needs >= 3 seeds")}
 
 
 def test_kendall_tau_b_matches_scipy_with_ties():
@@ -470,7 +483,10 @@ def test_a_sweep_with_a_hyper_parameter_axis_reports_the_selection(tmp_path):
         assert got[0] == got[1] and len(got[0]) == 3 * 2 * 4
     ranks = runner.invoke(app, ["report", "--db", str(db), "--table", "ranks"])
     assert ranks.exit_code == 0, ranks.output
-    [af, ap] = list(csv.DictReader(io.StringIO(ranks.stdout)))
-    assert (af["ranked_by"], ap["ranked_by"]) == ("af_mae", "ap_mae")
+    records = list(csv.DictReader(io.StringIO(ranks.stdout)))
+    # one row per (measure, strategy entry); two seeds: listed, not ranked
+    assert [r["ranked_by"] for r in records] == ["af_mae"] * 3 + ["ap_mae"] * 3
+    assert {(r["n"], r["rank"], r["rank_note"]) for r in records} == {("2", "", "needs >= 3 seeds")}
+    ap = records[3]
     assert ap["strategies"] == "3" and ap["seeds"] == "0,1" and ap["identical"] in ("True", "False")
     assert -1.0 <= float(ap["kendall_tau_mean"]) <= 1.0

@@ -1,21 +1,25 @@
 """The paper's results tables as a data model (no jinja, no pandas): one table per sequence and
 setup, rows model x strategy, columns Average Forgetting (%), Average Performance and SPTO, each
-over MAE, RMSE, iMAE and iRMSE, cells mean ± sample sd over seeds.
+over MAE, RMSE, iMAE and iRMSE, cells mean and 95 % bootstrap interval over seeds, ranks with
+uncertainty (:mod:`uncle_bench.evaluation.ranking`).
 
 :mod:`uncle_bench.reporting.render` turns the tables into LaTeX, Markdown, tidy CSV and HTML; the
 static site builds its sortable tables from the same model. This module's API is stable:
 
-``build_tables(rows, runs, *, sequences=None) -> list[SequenceTable]``
+``build_tables(rows, runs, *, sequences=None, rank_by=RANK_BY) -> list[SequenceTable]``
     ``rows`` are :meth:`ResultStore.long_rows() <uncle_bench.results.store.ResultStore.long_rows>`,
     ``runs`` :meth:`ResultStore.runs() <uncle_bench.results.store.ResultStore.runs>` (a run's key
     is ``run_id`` or ``id``). ``sequences`` picks sequences and their order (default: every
     sequence with a complete run, in the order of its first run); a named sequence without a
     complete run raises :class:`TableError`. Nothing complete and no ``sequences``: ``[]``.
+    ``rank_by`` is the column key of the tables' rank column (:data:`RANK_BY`).
 ``SequenceTable``
     ``sequence``, ``datasets`` (the sequence's datasets in order), ``setup`` (a :class:`Setup`),
     ``columns`` (12 :class:`Column`, group-major), ``groups`` (3 :class:`ColumnGroup`), ``rows``
     (:class:`Row`), ``show_variants`` (some (model, strategy) has rows of two configs),
-    ``caption()`` (one line: sequence, datasets, setup), ``best(column)`` (the rows in bold).
+    ``caption()`` (one line: sequence, datasets, setup), ``best(column)`` (the rows in bold),
+    ``rank_by`` (the column of the rank column), ``rank_column`` (its :class:`Column`),
+    ``rank(row)`` (the row's :class:`~uncle_bench.evaluation.ranking.EntryRank` in it).
 ``Row``
     ``model``, ``strategy``, ``variant`` (``""``, or what distinguishes this row's config from
     the other rows of the same model and strategy), ``config`` (digest of the seed-free config),
@@ -24,7 +28,11 @@ static site builds its sortable tables from the same model. This module's API is
     -> :class:`Cell`), ``cell(column)``.
 ``Cell``
     ``mean``, ``sd`` (sample sd, NaN for one seed), ``n`` (finite values), ``missing`` (seeds
-    whose matrix lacks a cell a_j^k), ``best``, ``fmt``; ``mean_text``, ``sd_text``, ``empty``.
+    whose matrix lacks a cell a_j^k), ``best``, ``fmt``, ``rank`` (the cell's
+    :class:`~uncle_bench.evaluation.ranking.EntryRank` among the table's rows in its column:
+    ``low``, ``high``, ``rank_lo``, ``rank_hi``, ``ranked``, ``reason``); ``low``, ``high``,
+    ``mean_text``, ``sd_text``, ``interval_text`` (``"[low, high]"``), ``rank_text``
+    (``"1"``, ``"1-2"``, ``""`` unranked), ``empty``.
 ``Column``
     ``key`` (``"<cl metric>.<metric>"``, e.g. ``"spto.mae"``), ``group``, ``group_label``,
     ``metric``, ``label``, ``unit``, ``lower_is_better``, ``fmt``.
@@ -51,14 +59,21 @@ Rules:
   with ddof 1, n). A seed counts once: of several complete runs with the same seed and identity,
   the first (by creation) enters and the others are listed in ``Row.repeats``. A complete run
   whose matrix lacks a cell gives NaN for that metric, counted in ``Cell.missing``.
-* **Best per column** by the metric's direction (``METRIC_SPECS``): lower is better for every
-  error metric, for their Average Performance and SPTO, and for Average Forgetting too (signed:
-  negative forgetting, i.e. the error on earlier datasets fell, beats positive). Means are
-  compared as displayed (rounded to the column's format), so ties are all bold; a column is
-  bolded only where at least two rows have a value.
+* **Ranks and bold per column** by :func:`~uncle_bench.evaluation.ranking.rank_entries` over
+  the rows of the table, each row's per-seed values of the column (by seed), in the metric's
+  direction (``METRIC_SPECS``): lower is better for every error metric, for their Average
+  Performance and SPTO, and for Average Forgetting too (signed: negative forgetting, i.e. the
+  error on earlier datasets fell, beats positive). A cell shows the mean and its 95 % bootstrap
+  interval over seeds; rows with fewer than 3 seeds with a value are listed but unranked; two
+  rows share a rank unless the interval of their paired difference over common seeds excludes
+  0. A cell is bold only when :func:`~uncle_bench.evaluation.ranking.best_entries` names its
+  row: the one row ranked ``"1"`` alone; an indistinguishable best is not bold. The tables'
+  rank column is the rank in column ``rank_by`` (default :data:`RANK_BY`, Average Performance
+  on MAE).
 * **Order.** Rows by model, then strategy, then variant: the paper's models (VOICED, FusionNet,
   KBNet) and strategies (Finetuned, EWC, LwF, Replay, ANCL, CMP) in the paper's order, other
-  names after them alphabetically. Tables of one sequence by setup.
+  names after them alphabetically (never by value: the rank column says what the seeds
+  separate). Tables of one sequence by setup.
 """
 
 from __future__ import annotations
@@ -71,11 +86,12 @@ from typing import Any, Iterable, Mapping, Sequence
 
 from uncle_bench.evaluation.aggregate import aggregate_seeds
 from uncle_bench.evaluation.cl_metrics import CL_METRICS, summarize
+from uncle_bench.evaluation.ranking import EntryRank, best_entries, rank_entries
 from uncle_bench.evaluation.specs import METRIC_SPECS, MetricSpec
 from uncle_bench.results.matrix import datasets_of, result_matrix
 
 __all__ = [
-    "CL_GROUPS", "TIDY_COLUMNS", "TableError", "Setup", "Column", "ColumnGroup", "Cell", "Row",
+    "CL_GROUPS", "TIDY_COLUMNS", "RANK_BY", "TableError", "Setup", "Column", "ColumnGroup", "Cell", "Row",
     "SequenceTable", "build_tables", "config_digest", "tidy_records",
 ]
 
@@ -94,8 +110,10 @@ STRATEGY_ORDER = ("finetune", "ewc", "lwf", "replay", "ancl", "cmp")
 TIDY_COLUMNS = [
     "sequence", "harness_version", "protocol_version", "preset", "num_threads", "data",
     "model", "strategy", "config", "variant", "cl_metric", "metric", "unit",
-    "mean", "sd", "n", "missing", "best", "seeds", "run_ids",
+    "mean", "sd", "n", "missing", "best", "low", "high", "rank", "rank_note", "seeds", "run_ids",
 ]
+#: the column of the tables' rank column unless told: Average Performance on MAE
+RANK_BY = "average_performance.mae"
 
 #: config keys that are not part of a result's identity (the seed varies across the seeds of a
 #: cell; device and threads are not results' inputs or are in the setup; data is in the setup
@@ -213,7 +231,8 @@ COLUMNS: tuple[Column, ...] = _columns()
 
 @dataclass(frozen=True)
 class Cell:
-    """Mean and sample sd over the seeds of one row, for one column."""
+    """Mean and sample sd over the seeds of one row, for one column, and the row's rank among
+    the table's rows in that column (``rank``: mean, 95 % interval, rank interval)."""
 
     mean: float
     sd: float
@@ -221,6 +240,15 @@ class Cell:
     missing: int = 0
     best: bool = False
     fmt: str = ".2f"
+    rank: EntryRank | None = None
+
+    @property
+    def low(self) -> float:
+        return self.rank.low if self.rank is not None else math.nan
+
+    @property
+    def high(self) -> float:
+        return self.rank.high if self.rank is not None else math.nan
 
     @property
     def empty(self) -> bool:
@@ -235,9 +263,17 @@ class Cell:
         """The sd, formatted; ``""`` for fewer than two seeds."""
         return "" if self.n < 2 or math.isnan(self.sd) else format(self.sd, self.fmt)
 
-    def shown(self) -> float:
-        """The mean as displayed (rounded to ``fmt``): what the best-per-column rule compares."""
-        return float(self.mean_text) if not self.empty else math.nan
+    @property
+    def interval_text(self) -> str:
+        """``"[low, high]"``, formatted; ``""`` without an interval (fewer than two seeds)."""
+        if math.isnan(self.low) or math.isnan(self.high):
+            return ""
+        return f"[{format(self.low, self.fmt)}, {format(self.high, self.fmt)}]"
+
+    @property
+    def rank_text(self) -> str:
+        """``"1"``, ``"1-2"``, or ``""`` when the row is not ranked in this column."""
+        return self.rank.rank_text if self.rank is not None else ""
 
 
 @dataclass
@@ -267,6 +303,15 @@ class SequenceTable:
     setup: Setup
     rows: list[Row]
     columns: tuple[Column, ...] = field(default=COLUMNS)
+    rank_by: str = RANK_BY
+
+    @property
+    def rank_column(self) -> Column:
+        return next(c for c in self.columns if c.key == self.rank_by)
+
+    def rank(self, row: Row) -> EntryRank | None:
+        """``row``'s rank in the rank column (``None`` for a table built without ranks)."""
+        return row.cell(self.rank_by).rank
 
     @property
     def groups(self) -> tuple[ColumnGroup, ...]:
@@ -338,23 +383,28 @@ def _variant_labels(configs: dict[str | None, Mapping[str, Any] | None]) -> dict
     return out
 
 
-def _mark_best(rows: list[Row], columns: Sequence[Column]) -> None:
+def _rank(rows: list[Row], scores: list[list[dict[str, float]]],
+          columns: Sequence[Column]) -> None:
+    """Set each cell's rank and bold from :func:`rank_entries` over the rows of one table;
+    ``scores[i]`` are row ``i``'s per-seed scores, in the order of its ``seeds``."""
     for column in columns:
-        values = [(r, r.cell(column).shown()) for r in rows if not r.cell(column).empty]
-        values = [(r, v) for r, v in values if not math.isnan(v)]
-        if len(values) < 2:
-            continue
-        pick = min if column.lower_is_better else max
-        target = pick(v for _r, v in values)
-        for row, value in values:
-            if value == target:
-                old = row.cells[column.key]
-                row.cells[column.key] = Cell(old.mean, old.sd, old.n, old.missing, True, old.fmt)
+        entries = {i: {seed: s[column.key] for seed, s in zip(row.seeds, scores[i])}
+                   for i, row in enumerate(rows)}
+        ranks = rank_entries(entries, lower_is_better=column.lower_is_better)
+        best = set(best_entries(ranks))
+        for i, rank in enumerate(ranks):
+            old = rows[i].cells[column.key]
+            rows[i].cells[column.key] = Cell(old.mean, old.sd, old.n, old.missing, i in best,
+                                             old.fmt, rank)
 
 
 def build_tables(rows: Iterable[Mapping[str, Any]], runs: Iterable[Mapping[str, Any]], *,
-                 sequences: Sequence[str] | None = None) -> list[SequenceTable]:
+                 sequences: Sequence[str] | None = None,
+                 rank_by: str = RANK_BY) -> list[SequenceTable]:
     """The paper tables of the database (see the module docstring for the rules)."""
+    if rank_by not in {c.key for c in COLUMNS}:
+        raise TableError(f"rank_by {rank_by!r}: expected a column key '<cl metric>.<metric>', "
+                         f"e.g. {RANK_BY}")
     by_run: dict[str, list[Mapping[str, Any]]] = {}
     for row in rows:
         by_run.setdefault(row["run_id"], []).append(row)
@@ -387,7 +437,7 @@ def build_tables(rows: Iterable[Mapping[str, Any]], runs: Iterable[Mapping[str, 
     table_keys = sorted(groups, key=lambda k: (order.index(k[0]), k[1]._key()))
     for sequence, setup in table_keys:
         cells = groups[(sequence, setup)]
-        table_rows = []
+        table_rows, row_scores = [], []
         for (model, strategy, digest), members in cells.items():
             labels = _variant_labels(configs[(sequence, setup, model, strategy)])
             used: dict[int, dict] = {}
@@ -411,18 +461,22 @@ def build_tables(rows: Iterable[Mapping[str, Any]], runs: Iterable[Mapping[str, 
                                   tuple(int(r["seed"]) for r in entered),
                                   tuple(r["run_id"] for r in entered), row_cells,
                                   variant=labels[digest], repeats=tuple(repeats)))
-        table_rows.sort(key=lambda r: (_order(r.model, MODEL_ORDER),
-                                       _order(r.strategy, STRATEGY_ORDER), r.variant))
-        _mark_best(table_rows, COLUMNS)
+            row_scores.append(scores)
+        order = sorted(range(len(table_rows)), key=lambda i: (
+            _order(table_rows[i].model, MODEL_ORDER), _order(table_rows[i].strategy, STRATEGY_ORDER),
+            table_rows[i].variant))
+        table_rows, row_scores = [table_rows[i] for i in order], [row_scores[i] for i in order]
+        _rank(table_rows, row_scores, COLUMNS)
         first = next(iter(cells.values()))[0]
         datasets = tuple(first.get("datasets") or datasets_of(by_run.get(first["run_id"], [])))
-        tables.append(SequenceTable(sequence, datasets, setup, table_rows))
+        tables.append(SequenceTable(sequence, datasets, setup, table_rows, rank_by=rank_by))
     return tables
 
 
 def tidy_records(tables: Iterable[SequenceTable]) -> list[dict[str, Any]]:
     """One record per (sequence, setup, model, strategy, config, CL metric, metric), with the
-    cell's mean, sd, n, missing seeds and whether it is the column's best (:data:`TIDY_COLUMNS`)."""
+    cell's mean, sd, n, missing seeds, whether it is the column's best, its 95 % interval, rank
+    (``"1"``, ``"1-2"``, ``""`` unranked) and why it is unranked (:data:`TIDY_COLUMNS`)."""
     out = []
     for table in tables:
         for row in table.rows:
@@ -433,7 +487,9 @@ def tidy_records(tables: Iterable[SequenceTable]) -> list[dict[str, Any]]:
                     "model": row.model, "strategy": row.strategy, "config": row.config,
                     "variant": row.variant, "cl_metric": column.group, "metric": column.metric,
                     "unit": column.unit, "mean": cell.mean, "sd": cell.sd, "n": cell.n,
-                    "missing": cell.missing, "best": cell.best,
+                    "missing": cell.missing, "best": cell.best, "low": cell.low,
+                    "high": cell.high, "rank": cell.rank_text,
+                    "rank_note": cell.rank.reason if cell.rank is not None else "",
                     "seeds": " ".join(map(str, row.seeds)), "run_ids": " ".join(row.run_ids),
                 })
     return out

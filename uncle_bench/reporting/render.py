@@ -3,10 +3,15 @@
 ``render_tables(tables, fmt) -> str``, ``fmt`` one of :data:`FORMATS`:
 
 * ``latex``: a ``table*`` per table, booktabs (``\\toprule``, a ``\\cmidrule`` under each column
-  group, ``\\midrule`` between models, ``\\bottomrule``), the best value per column in bold,
-  ``mean$\\pm$sd``, a seed-count column ``$n$``, names escaped (``nyu\\_v2``). Needs
-  ``\\usepackage{booktabs}``.
-* ``md``: a GitHub-flavoured Markdown table per table, the best value per column in ``**bold**``.
+  group, ``\\midrule`` between models, ``\\bottomrule``), cells ``mean [low, high]`` (the 95 %
+  bootstrap interval over seeds), a seed-count column ``$n$`` and a rank column (``1``,
+  ``1--2``; ``--`` unranked), names escaped (``nyu\\_v2``). Needs ``\\usepackage{booktabs}``.
+* ``md``: a GitHub-flavoured Markdown table per table, cells ``mean [low, high]``, a ``Rank``
+  column (``1``, ``1-2``, or why the row is unranked: ``needs >= 3 seeds``).
+
+In every format a cell is bold only when it is the one row significantly best in its column
+(:func:`uncle_bench.evaluation.ranking.best_entries`); ranks, intervals and bold come from
+:func:`uncle_bench.evaluation.ranking.rank_entries` through the table model.
 * ``csv``: tidy, one line per (sequence, setup, model, strategy, config, CL metric, metric):
   :data:`~uncle_bench.reporting.paper_table.TIDY_COLUMNS` (csv module, full float precision,
   empty for NaN / unknown).
@@ -16,8 +21,11 @@ The templates are package data of ``uncle_bench_leaderboard`` (``templates/table
 ``table.md.j2``, ``table.html.j2``), read through ``uncle_bench_leaderboard.resource``.
 ``render_html_table(table) -> str`` renders one table as an HTML ``<table>`` fragment
 (``templates/table.fragment.html.j2``, the page's own building block) for the static site: a
-numeric ``<td>`` carries ``data-value`` (the unrounded mean, empty when missing) and the class
-``best``; a column header carries ``data-key`` (the column key) and ``data-lower-is-better``. Its
+numeric ``<td>`` carries ``data-value`` (the unrounded mean, empty when missing), ``data-low``
+and ``data-high`` (the interval), ``data-rank`` (``1``, ``1-2``, empty when unranked) and the
+class ``best``; the rank column's ``<td>`` carries ``data-value`` (the rank's lower end); a column
+header carries ``data-key`` (the column key, ``rank`` for the rank column) and
+``data-lower-is-better``. Its
 template context is ``table`` (a :class:`~uncle_bench.reporting.paper_table.SequenceTable`).
 The LaTeX template uses the delimiters ``<< >>``, ``<% %>`` and ``<# #>`` (LaTeX is full of
 braces); the others jinja's defaults.
@@ -118,6 +126,13 @@ def _value(x: float) -> str:
     return "" if x is None or (isinstance(x, float) and math.isnan(x)) else repr(float(x))
 
 
+def _rank_label(rank: Any) -> str:
+    """A rank column's text: ``"1"``, ``"1-2"``, or why the row is unranked."""
+    if rank is None:
+        return ""
+    return rank.rank_text or rank.reason
+
+
 def _environment(fmt: str) -> jinja2.Environment:
     options: dict[str, Any] = dict(loader=jinja2.FunctionLoader(_load), trim_blocks=True,
                                    lstrip_blocks=True, keep_trailing_newline=True,
@@ -130,7 +145,7 @@ def _environment(fmt: str) -> jinja2.Environment:
         options.update(autoescape=fmt == "html")
     env = jinja2.Environment(**options)
     env.filters.update(tex=latex_escape, md=markdown_escape, value=_value)
-    env.globals.update(group_spans=_group_spans, group_short=GROUP_SHORT, PM=r"$\pm$")
+    env.globals.update(group_spans=_group_spans, group_short=GROUP_SHORT, rank_label=_rank_label)
     return env
 
 

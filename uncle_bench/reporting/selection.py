@@ -40,6 +40,13 @@ same rank vector, and Kendall's :math:`\tau_b` between two seeds' scores :math:`
 with :math:`n_x, n_y` the pairs tied in :math:`x` resp. :math:`y` (1: the same order, -1: the
 reverse; NaN when a seed ties every entry); the report gives its mean and minimum over the
 :math:`|S|(|S|-1)/2` pairs of seeds.
+
+**Ranks with uncertainty** (``RankStability.ranking``). Per measure, every entry with all its
+seeds (not only the common ones) goes through
+:func:`~uncle_bench.evaluation.ranking.rank_entries`: mean and 95 % bootstrap interval over its
+seeds, and a rank interval from paired comparisons over common seeds (``"1"``, ``"1-2"``;
+entries with fewer than 3 seeds are listed unranked, ``needs >= 3 seeds``). The paper tables
+rank with the same function.
 """
 
 from __future__ import annotations
@@ -55,7 +62,8 @@ import pandas as pd
 
 from uncle_bench.evaluation.aggregate import SeedAggregate, aggregate_seeds
 from uncle_bench.evaluation.cl_metrics import CL_METRICS, average_performance
-from uncle_bench.evaluation.specs import METRICS
+from uncle_bench.evaluation.ranking import EntryRank, rank_entries
+from uncle_bench.evaluation.specs import LOWER_IS_BETTER, METRICS
 from uncle_bench.reporting.paper_table import (
     Setup,
     _identity_part,
@@ -77,6 +85,7 @@ __all__ = [
     "rank_stability",
     "selection_table",
     "ranks_table",
+    "RANKS_COLUMNS",
     "format_selections",
 ]
 
@@ -312,6 +321,9 @@ class RankStability:
     tau_mean: float
     tau_min: float
     note: str = ""
+    #: every entry's mean, 95 % interval and rank interval over all its seeds, in the order of
+    #: ``entries`` (:func:`~uncle_bench.evaluation.ranking.rank_entries`)
+    ranking: tuple[EntryRank, ...] = ()
 
     def order(self, seed: int) -> tuple[str, ...]:
         """The entries best first for ``seed`` (ties by name)."""
@@ -322,9 +334,9 @@ def rank_stability(rows: Iterable[Mapping[str, Any]], runs: Iterable[Mapping[str
                    measures: Sequence[tuple[str, str]] = DEFAULT_MEASURES) -> list[RankStability]:
     """Per (model, sequence, setup) and measure ``(cl metric, metric)``: the seeds' rankings of
     the strategies on the evaluation ``rows``, whether they are identical, and Kendall's
-    :math:`\\tau_b` between seeds (mean and minimum over the pairs). A (model, sequence) with
-    fewer than two entries or two seeds common to all entries is reported with a ``note`` and
-    NaN tau."""
+    :math:`\\tau_b` between seeds (mean and minimum over the pairs); and the strategies' ranks
+    with uncertainty over all their seeds (``ranking``). A (model, sequence) with fewer than two
+    entries or two seeds common to all entries is reported with a ``note`` and NaN tau."""
     for cl, metric in measures:
         if cl not in CL_METRICS or metric not in METRICS:
             raise ValueError(f"unknown measure ({cl!r}, {metric!r}): expected a CL metric of "
@@ -374,11 +386,14 @@ def rank_stability(rows: Iterable[Mapping[str, Any]], runs: Iterable[Mapping[str
                 taus = [kendall_tau(scores[a], scores[b])
                         for a, b in itertools.combinations(common, 2)]
             finite = [t for t in taus if not math.isnan(t)]
+            ranking = rank_entries(
+                {labels[e]: {s: score(run, f"{cl}.{metric}") for s, run in entries[e].items()}
+                 for e in names}, lower_is_better=LOWER_IS_BETTER[metric])
             out.append(RankStability(
                 model, sequence, setup, cl, metric, tuple(labels[e] for e in names),
                 tuple(common), scores, ranks, identical,
                 float(np.mean(finite)) if finite else math.nan,
-                float(np.min(finite)) if finite else math.nan, note))
+                float(np.min(finite)) if finite else math.nan, note, tuple(ranking)))
     return out
 
 
@@ -414,22 +429,44 @@ def selection_table(selections: Iterable[Selection]) -> pd.DataFrame:
     return pd.DataFrame.from_records(records)
 
 
+RANKS_COLUMNS = [
+    "model", "sequence", "preset", "ranked_by", "strategy", "n", "mean", "low", "high", "rank",
+    "rank_note", "strategies", "seeds", "identical", "kendall_tau_mean", "kendall_tau_min",
+    "rankings", "note",
+]
+
+
+def _rank_order(rank: EntryRank) -> tuple:
+    """Ranked entries by rank interval, then name; the unranked after them, by name."""
+    if rank.ranked:
+        return (0, rank.rank_lo, rank.rank_hi, str(rank.name))
+    return (1, 0, 0, str(rank.name))
+
+
 def ranks_table(results: Iterable[RankStability]) -> pd.DataFrame:
-    """One row per (model, sequence, measure): the strategies, seeds, whether the ranking is
-    identical across seeds, Kendall's tau (mean and min over seed pairs) and each seed's order
-    (``s0: a < b < c``, best first)."""
+    """One row per (model, sequence, measure, strategy), by rank: the strategy's seed count
+    ``n``, ``mean`` and 95 % interval ``low``..``high`` over its seeds, ``rank`` (``1``,
+    ``1-2``; empty when unranked, ``rank_note`` says why); then the measure's stability across
+    the seeds common to every strategy (:data:`RANKS_COLUMNS`): the strategies, seeds, whether
+    the per-seed ranking is identical, Kendall's tau (mean and min over seed pairs), each seed's
+    order (``s0: a < b < c``, best first) and ``note``."""
     records = []
     for r in results:
-        records.append({
-            "model": r.model, "sequence": r.sequence, "preset": r.setup.preset,
-            "ranked_by": f"{_SHORT[r.cl_metric]}_{r.metric}",
+        stability = {
             "strategies": len(r.entries), "seeds": ",".join(map(str, r.seeds)),
             "identical": r.identical, "kendall_tau_mean": r.tau_mean,
             "kendall_tau_min": r.tau_min,
             "rankings": "; ".join(f"s{s}: " + " < ".join(r.order(s)) for s in r.seeds),
             "note": r.note,
-        })
-    return pd.DataFrame.from_records(records)
+        }
+        for rank in sorted(r.ranking, key=_rank_order):
+            records.append({
+                "model": r.model, "sequence": r.sequence, "preset": r.setup.preset,
+                "ranked_by": f"{_SHORT[r.cl_metric]}_{r.metric}", "strategy": rank.name,
+                "n": rank.n, "mean": rank.mean, "low": rank.low, "high": rank.high,
+                "rank": rank.rank_text, "rank_note": rank.reason, **stability,
+            })
+    return pd.DataFrame.from_records(records, columns=RANKS_COLUMNS)
 
 
 def format_selections(selections: Iterable[Selection]) -> list[str]:

@@ -10,6 +10,7 @@ import pandas as pd
 
 from uncle_bench.evaluation.aggregate import aggregate_seeds
 from uncle_bench.evaluation.cl_metrics import summarize
+from uncle_bench.evaluation.ranking import bootstrap_interval
 from uncle_bench.evaluation.specs import METRICS, UNITS
 from uncle_bench.results.matrix import datasets_of, result_matrix
 
@@ -89,14 +90,18 @@ SEED_COLUMNS = [
     "model", "strategy", "sequence", "metric", "unit", "seeds",
     "average_forgetting_pct", "average_forgetting_pct_sd",
     "average_performance", "average_performance_sd", "spto", "spto_sd",
+    "average_forgetting_pct_low", "average_forgetting_pct_high",
+    "average_performance_low", "average_performance_high", "spto_low", "spto_high",
 ]
 
 
 def seed_table(rows: Iterable[dict[str, Any]],
                runs: Iterable[dict[str, Any]] | None = None) -> pd.DataFrame:
     """One row per (model, strategy, sequence, metric): each CL metric's mean and sample standard
-    deviation over the runs' seeds (:func:`uncle_bench.evaluation.aggregate.aggregate_seeds`);
-    ``seeds`` counts the runs with a complete matrix."""
+    deviation over the runs' seeds (:func:`uncle_bench.evaluation.aggregate.aggregate_seeds`)
+    and its 95 % bootstrap interval ``<cl metric>_low``..``_high``
+    (:func:`uncle_bench.evaluation.ranking.bootstrap_interval`, NaN for one seed), the seeds in
+    ascending order; ``seeds`` counts the runs with a complete matrix."""
     summary = summary_table(rows, runs)
     if summary.empty:
         return pd.DataFrame(columns=SEED_COLUMNS)
@@ -105,9 +110,12 @@ def seed_table(rows: Iterable[dict[str, Any]],
     for (model, strategy, sequence, metric), group in summary.groupby(keys, sort=False):
         record: dict[str, Any] = {"model": model, "strategy": strategy, "sequence": sequence,
                                   "metric": metric, "unit": UNITS[metric]}
+        by_seed = group.sort_values("seed", kind="stable")
         for column in ("average_forgetting_pct", "average_performance", "spto"):
             agg = aggregate_seeds(group[column].tolist())
             record[column], record[f"{column}_sd"], record["seeds"] = agg.mean, agg.sd, agg.n
+            finite = [v for v in by_seed[column].tolist() if not math.isnan(v)]
+            record[f"{column}_low"], record[f"{column}_high"] = bootstrap_interval(finite)
         out.append(record)
     return pd.DataFrame(out, columns=SEED_COLUMNS)
 
