@@ -6,10 +6,9 @@ import json
 from pathlib import Path
 
 import pytest
-import typer
 from typer.testing import CliRunner
 
-from uncle_bench.cli import add_plugin_commands, app
+from uncle_bench.cli import app
 from uncle_bench.core import loader as plugins_module
 from uncle_bench.core.loader import get_registry
 
@@ -61,27 +60,6 @@ def uncle_bench_register_models(register):
     register("tiny", build_tiny, "a one-layer test model")
     register("tiny-plain", lambda setting: Tiny(setting))
 """
-
-#: a third-party plugin that registers a strategy and a command the built-ins already have
-DUP_PLUGIN = """
-from uncle_bench import hookimpl
-from uncle_bench.interfaces import CLStrategy
-
-
-class MyMethod(CLStrategy):
-    name = "finetune"
-
-
-@hookimpl
-def uncle_bench_register_strategies(register):
-    register("finetune", MyMethod, "a clashing strategy")
-
-
-@hookimpl
-def uncle_bench_register_commands(register):
-    register("import-checkpoint", lambda: None, "a clashing command")
-"""
-
 
 @pytest.fixture
 def cli_registry(install_fake_plugin, monkeypatch):
@@ -234,46 +212,3 @@ def test_info_model_lists_the_factory_options(tiny_model_registry):
     plain = invoke("info", "model", "tiny-plain")
     assert plain.exit_code == 0 and "model.options" not in plain.stdout
     assert "option_fields" not in json.loads(invoke("info", "model", "tiny-plain", "--json").stdout)
-
-
-@pytest.fixture
-def clash_registry(install_fake_plugin, monkeypatch):
-    install_fake_plugin("dup-plugin", "9.9", "dup_plugin", DUP_PLUGIN)
-    monkeypatch.setattr(plugins_module, "_DEFAULT", None)
-    with pytest.warns(UserWarning, match="dup-plugin 9.9"):
-        get_registry()
-    yield
-    plugins_module._DEFAULT = None
-
-
-def test_a_name_clash_is_shown_and_fails_only_on_use(clash_registry, tmp_path):
-    out = invoke("plugins")
-    assert out.exit_code == 0, out.stderr
-    clash = [line for line in out.stdout.splitlines() if line.startswith("CLASH strategies")]
-    assert len(clash) == 1 and clash[0].startswith("CLASH strategies 'finetune': uncle-bench ")
-    assert "(entry point " in clash[0] and " and dup-plugin 9.9 (entry point 'dup_plugin')" in clash[0]
-    assert "CLASH commands 'import-checkpoint': uncle-bench " in out.stdout
-    data = json.loads(invoke("plugins", "--json").stdout)
-    assert [(c["kind"], c["name"]) for c in data["clashes"]] == [
-        ("strategies", "finetune"), ("commands", "import-checkpoint")]
-    assert [s["distribution"] for s in data["clashes"][0]["sources"]] == ["uncle-bench", "dup-plugin"]
-    ls = invoke("ls", "strategies")
-    assert ls.exit_code == 0 and "finetune" in ls.stdout.splitlines()
-    assert invoke("--help").exit_code == 0
-    missing = invoke("report", "--db", str(tmp_path / "none.sqlite"))
-    assert missing.exit_code == 2 and "does not exist" in missing.stderr
-    run = invoke("run", "--model", "scaffold-unet", "--strategy", "finetune", "--sequence",
-                 "synthetic-nyu_v2-scannet-void", "--preset", "smoke",
-                 "--db", str(tmp_path / "r.sqlite"), "--workdir", str(tmp_path / "w"), "--quiet")
-    assert run.exit_code == 2
-    errors = run.stderr.strip().splitlines()
-    assert len(errors) == 1 and errors[0].startswith("error: strategy name 'finetune'")
-    assert "uncle-bench" in errors[0] and "dup-plugin 9.9" in errors[0]
-    # a clashing plugin command: the other commands and --help work, the name fails on use
-    cli = typer.Typer()
-    cli.command("noop")(lambda: None)
-    add_plugin_commands(cli)
-    assert runner.invoke(cli, ["--help"]).exit_code == 0
-    used = runner.invoke(cli, ["import-checkpoint", "x.pth"])
-    assert used.exit_code == 2 and len(used.stderr.strip().splitlines()) == 1
-    assert "command name 'import-checkpoint'" in used.stderr and "dup-plugin 9.9" in used.stderr

@@ -108,25 +108,6 @@ def uncle_bench_register_strategies(register):
         load_registry(strict=True)
 
 
-def test_duplicate_name_is_skipped_like_a_broken_plugin_and_fails_on_use(install_fake_plugin):
-    dup = THIRD_PARTY.replace('"my-method", MyMethod', '"finetune", MyMethod')
-    install_fake_plugin("dup-plugin", "9.9", "dup_plugin", dup)
-    with pytest.warns(UserWarning, match="dup-plugin 9.9"):
-        registry = load_registry()
-    # the clashing plugin is skipped whole and reported, like a broken one
-    assert [f.source.distribution for f in registry.failures] == ["dup-plugin"]
-    assert isinstance(registry.failures[0].error, DuplicateNameError)
-    assert [(k, n) for k, n, _ in registry.clashes()] == [("strategies", "finetune")]
-    # every other name works; the clashing name fails with one line naming both sources
-    assert registry.strategy("replay").name == "replay"
-    with pytest.raises(DuplicateNameError) as info:
-        registry.strategy("finetune")
-    message = str(info.value)
-    assert "\n" not in message
-    assert "'finetune'" in message
-    assert "uncle-bench" in message and "dup-plugin 9.9" in message
-
-
 def test_duplicate_name_raises_in_strict_mode(install_fake_plugin):
     dup = THIRD_PARTY.replace('"my-method", MyMethod', '"finetune", MyMethod')
     install_fake_plugin("dup-plugin", "9.9", "dup_plugin", dup)

@@ -7,10 +7,11 @@ import sys
 
 import typer
 
-from uncle_bench.cli.common import fail
+from uncle_bench.cli.common import one_line_warnings
 from uncle_bench.cli.demo_cmd import demo_cmd
 from uncle_bench.cli.info_cmd import info
 from uncle_bench.cli.leaderboard_cmd import leaderboard_app
+from uncle_bench.cli.plugin_commands import add_plugin_commands as _add_plugin_commands
 from uncle_bench.cli.predict_cmd import predict
 from uncle_bench.cli.prepare_cmd import inspect, prepare, verify
 from uncle_bench.cli.registry_cmds import ls, plugins
@@ -25,66 +26,47 @@ from uncle_bench.core.registry import PluginError
 from uncle_bench.engine.config import ConfigError
 from uncle_bench.results.store import StoreError
 
-__all__ = ["app", "main", "add_plugin_commands", "CORE_COMMANDS"]
-
-app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__,
-                  pretty_exceptions_enable=False)
+__all__ = ["app", "main", "build_app", "add_plugin_commands", "CORE_COMMANDS"]
 
 
-@app.callback()
 def _options(
     debug: bool = typer.Option(False, "--debug", help="show the traceback of an unexpected error"),
 ) -> None:
     """``uncle-bench``: a thin command line over the Python API."""
+
 
 #: the core commands, in the order ``--help`` lists them
 _COMMANDS = {"demo": demo_cmd, "ls": ls, "plugins": plugins, "run": run, "report": report, "info": info,
              "predict": predict, "submit": submit_cmd, "verify-bundle": verify_cmd,
              "prepare": prepare, "verify": verify, "inspect": inspect}
 _COMMANDS["sweep"] = sweep_cmd
-for _name, _command in _COMMANDS.items():
-    app.command(_name)(_command)
 #: the core command groups (``uncle-bench leaderboard build``)
 _GROUPS = {"leaderboard": leaderboard_app}
-for _name, _group in _GROUPS.items():
-    app.add_typer(_group, name=_name)
 
 CORE_COMMANDS = set(_COMMANDS) | set(_GROUPS)
 
 
-def _clashing_command(message: str):
-    """A stand-in for a command name two plugins register: it fails with the clash message."""
+def build_app() -> typer.Typer:
+    """A new command line holding the core commands and groups (no plugin commands yet)."""
+    cli = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__,
+                      pretty_exceptions_enable=False)
+    cli.callback()(_options)
+    for name, command in _COMMANDS.items():
+        cli.command(name)(command)
+    for name, group in _GROUPS.items():
+        cli.add_typer(group, name=name)
+    return cli
 
-    def command(ctx: typer.Context) -> None:
-        fail(message)
 
-    return command
+app = build_app()
 
 
 def add_plugin_commands(target: typer.Typer = app) -> None:
-    """Add the sub-commands plugins registered (hook ``uncle_bench_register_commands``).
-
-    A name two plugins register becomes a command that fails with one line naming both (``--help``
-    and the other commands keep working); a plugin command named like a core command is an error.
-    """
-    registry = get_registry()
-    existing = {c.name for c in target.registered_commands}
-    commands = registry["commands"]
-    for name in commands.names():
-        entry = commands.entries[name]
-        if name in CORE_COMMANDS:
-            raise PluginError(f"{entry.source} registers command {name!r}, a core command")
-        if name in existing:
-            continue
-        try:
-            entry = commands.entry(name)
-        except PluginError as exc:
-            target.command(
-                name, help=f"(unusable) {exc}",
-                context_settings={"allow_extra_args": True, "ignore_unknown_options": True},
-            )(_clashing_command(str(exc)))
-            continue
-        target.command(name, help=entry.description or None)(entry.obj)
+    """Add the sub-commands plugins registered (hook ``uncle_bench_register_commands``) to
+    ``target``: a name like a core command, or a command typer cannot build, is refused with a
+    warning naming the plugin; a name two plugins register becomes a command that fails with one
+    line naming both. ``--help`` and the other commands keep working."""
+    _add_plugin_commands(target, get_registry(), CORE_COMMANDS)
 
 
 #: errors a user can fix (a bad file, URL, option or name): one line, exit 2
@@ -94,13 +76,20 @@ USER_ERRORS = (ConfigError, PluginError, StoreError, CheckpointError, OptionsErr
 def main(argv: list[str] | None = None) -> None:  # console-script entry point
     """Run the command line. Errors a user can fix exit 2 with one ``error:`` line (the commands
     report them); anything unexpected exits 1 with one line, and with the traceback under
-    ``--debug`` (anywhere on the line) or ``UNCLE_BENCH_DEBUG=1``."""
+    ``--debug`` (anywhere on the line) or ``UNCLE_BENCH_DEBUG=1``. A warning prints as one
+    ``warning:`` line (Python's own format under ``--debug``)."""
     args = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args or os.environ.get("UNCLE_BENCH_DEBUG") == "1"
     args = ["--debug", *[a for a in args if a != "--debug"]] if debug else args
+    with one_line_warnings(enabled=not debug):
+        _main(args, debug)
+
+
+def _main(args: list[str], debug: bool) -> None:
     try:
-        add_plugin_commands(app)
-        app(args=args, prog_name="uncle-bench")
+        cli = build_app()
+        add_plugin_commands(cli)
+        cli(args=args, prog_name="uncle-bench")
     except KeyboardInterrupt:
         typer.echo("interrupted", err=True)
         sys.exit(130)

@@ -44,6 +44,14 @@ def clash_rows(registry: Registries) -> list[dict]:
     ]
 
 
+def dropped_rows(registry: Registries) -> list[dict]:
+    """One row per registration that is not used (a name a built-in has, a refused command)."""
+    return [
+        {"kind": d.kind, "name": d.name, "source": _source_dict(d.source), "reason": d.reason}
+        for d in registry.dropped
+    ]
+
+
 def _clash_line(kind: str, name: str, sources: list[PluginSource]) -> str:
     names = [str(s) for s in sources]
     listed = names[0] if len(names) == 1 else f"{', '.join(names[:-1])} and {names[-1]}"
@@ -52,11 +60,13 @@ def _clash_line(kind: str, name: str, sources: list[PluginSource]) -> str:
 
 def plugins(as_json: bool = typer.Option(False, "--json", help="machine-readable output")) -> None:
     """List each loaded plugin with its distribution, version and what it registers, the plugins
-    that failed to load, and the names that several plugins register."""
+    that failed to load, the registrations that are not used (a name a built-in already has, a
+    refused command), and the names that several plugins register."""
     registry = get_registry()
     rows, failures = plugin_rows(registry), failure_rows(registry)
     if as_json:
-        echo_json({"plugins": rows, "failures": failures, "clashes": clash_rows(registry)})
+        echo_json({"plugins": rows, "failures": failures, "dropped": dropped_rows(registry),
+                   "clashes": clash_rows(registry)})
         return
     for row in rows:
         typer.echo(f"{row['distribution']} {row['version']}  [{row['entry_point']}]")
@@ -64,5 +74,7 @@ def plugins(as_json: bool = typer.Option(False, "--json", help="machine-readable
             typer.echo(f"    {kind}: {', '.join(names)}")
     for f in failures:
         typer.echo(f"FAILED {f['distribution']} {f['version']} [{f['entry_point']}]: {f['error']}")
+    for d in registry.dropped:
+        typer.echo(f"DROPPED {d.kind} {d.name!r} of {d.source}, {d.reason}")
     for kind, name, sources in registry.clashes():
         typer.echo(_clash_line(kind, name, sources))

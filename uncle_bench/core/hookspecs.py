@@ -9,7 +9,9 @@ entry-point group ``uncle_bench`` of their distribution::
 
 Every hook is a *registration* hook: it receives a ``register`` callback and calls it once per
 thing it provides. ``register(name, obj, description="")`` records ``obj`` under ``name`` with the
-plugin's distribution as its source; a name registered twice is an error that names both sources.
+plugin's distribution as its source. A name a built-in already has stays the built-in's (the
+plugin's registration of it is dropped with a warning naming the distribution); a name two
+third-party plugins register is an error, naming both, where it is used.
 """
 
 from __future__ import annotations
@@ -94,6 +96,7 @@ def uncle_bench_register_commands(register):
 
     :param register: ``register(name: str, function, description: str = "")``. ``function`` is a
         plain function whose parameters are typer arguments/options; it becomes
-        ``uncle-bench <name>``. A name that clashes with a core command is an error.
+        ``uncle-bench <name>``. A name that is a harness command, or a function typer cannot
+        build as a command, is refused with a warning naming the plugin.
     :return: ignored.
     """

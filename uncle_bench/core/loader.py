@@ -3,14 +3,16 @@
 Loading order: the entry points of the ``uncle-bench`` distribution itself (the built-ins), then
 every other distribution's entry points in the group ``uncle_bench``, one at a time, sorted by
 distribution and entry-point name. Each plugin registers into a staging area first and is merged
-only when all of its registrations are valid, so a plugin is kept whole or not at all:
+only when all of its registrations are valid, so a broken plugin leaves nothing behind:
 
-* a plugin that fails to import, or whose hook raises, is recorded in ``failures`` with its
-  distribution name and skipped;
-* a plugin that registers a name another plugin already has is skipped the same way, and the name
-  is marked as a *clash*: using it fails with one line naming both sources, every other name
-  keeps working, and a third-party plugin never replaces a built-in;
-* with ``strict=True`` the first of these raises :class:`PluginLoadError` (or
+* a plugin that fails to import, or whose hook raises or registers something invalid, is
+  recorded in ``failures`` with its distribution name and skipped;
+* a name a built-in already has stays the built-in's: the third-party registration of it is
+  dropped (recorded in ``dropped``) and the rest of that plugin is kept;
+* a name two third-party plugins register is a *clash*: using it fails with one line naming
+  both sources, while every other name of both plugins keeps working;
+* each of these is reported as one :class:`~uncle_bench.core.registry.PluginWarning` naming the
+  distribution; with ``strict=True`` the first of them raises :class:`PluginLoadError` (or
   :class:`DuplicateNameError`) instead.
 """
 
@@ -30,6 +32,7 @@ from uncle_bench.core.registry import (
     PluginError,
     PluginLoadError,
     PluginSource,
+    PluginWarning,
     Registries,
 )
 
@@ -41,6 +44,7 @@ __all__ = [
     "load_registry",
     "get_registry",
     "register_plugin",
+    "is_builtin",
 ]
 
 PROJECT = "uncle_bench"
@@ -68,6 +72,9 @@ def _staged_registrations(plugin: Any, source: PluginSource, registry: Registrie
 
         def register(name, obj, description="", _kind=kind):
             registry[_kind].validate(name, obj, source)
+            if not isinstance(description, str):
+                raise PluginError(f"{source}: the description of {registry[_kind].singular} "
+                                  f"{name!r} must be a string, got {description!r}")
             staged.append((_kind, name, list(obj) if _kind == "sequences" else obj, description))
 
         hook(register=register)
@@ -79,27 +86,48 @@ def _staged_registrations(plugin: Any, source: PluginSource, registry: Registrie
     return staged
 
 
-def register_plugin(registry: Registries, plugin: Any, source: PluginSource) -> None:
-    """Register one plugin object (a module or any object with hook implementations) into
-    ``registry``, whole or not at all.
+def is_builtin(source: PluginSource) -> bool:
+    """Whether ``source`` is one of the harness's own entry points."""
+    return source.distribution == HARNESS_DISTRIBUTION
 
-    :raises DuplicateNameError: it registers a name already taken (the clash is recorded first).
-    :raises PluginError: a registration is invalid.
+
+#: why a third-party name a built-in has is dropped (formatted with the built-in's source)
+_SHADOWED = "which {0.distribution}'s built-in already has; the built-in is used"
+
+
+def register_plugin(registry: Registries, plugin: Any, source: PluginSource, *,
+                    strict: bool = False) -> list[str]:
+    """Register one plugin object (a module or any object with hook implementations) into
+    ``registry``. A name a built-in has stays the built-in's; a name another third-party plugin
+    has becomes a clash (see the module docstring).
+
+    :return: one message per dropped or clashing name, naming the distributions.
+    :raises DuplicateNameError: with ``strict``, a name is already taken (nothing is merged).
+    :raises PluginError: a registration is invalid (nothing is merged).
     """
     staged = _staged_registrations(plugin, source, registry)
-    taken = [(kind, name) for kind, name, _o, _d in staged if name in registry[kind]]
-    if taken:
-        for kind, name in taken:
-            registry[kind].mark_clash(name, source)
-        kind, name = taken[0]
-        first = registry[kind].entries[name].source
-        raise DuplicateNameError(
-            f"{registry[kind].singular} name {name!r} is registered twice: by {first} and by "
-            f"{source}"
-        )
+    if strict:
+        for kind, name, _obj, _desc in staged:
+            if name in registry[kind]:
+                first = registry[kind].entries[name].source
+                raise DuplicateNameError(f"{registry[kind].singular} name {name!r} is registered "
+                                         f"twice: by {first} and by {source}")
+    notes: list[str] = []
     for kind, name, obj, desc in staged:
-        registry[kind].add(name, obj, desc, source)
+        kind_registry = registry[kind]
+        existing = kind_registry.entries.get(name)
+        if existing is None:
+            kind_registry.add(name, obj, desc, source)
+        elif is_builtin(existing.source) and not is_builtin(source):
+            notes.append(str(registry.drop(kind, name, source, _SHADOWED.format(existing.source))))
+        elif is_builtin(source) and not is_builtin(existing.source):
+            for dropped in kind_registry.replace(name, obj, desc, source):
+                notes.append(str(registry.drop(kind, name, dropped, _SHADOWED.format(source))))
+        else:
+            kind_registry.mark_clash(name, source)
+            notes.append(kind_registry.clash_message(name))
     registry.plugins.append(source)
+    return notes
 
 
 def _entry_points() -> list[importlib_metadata.EntryPoint]:
@@ -116,9 +144,13 @@ def _entry_points() -> list[importlib_metadata.EntryPoint]:
     return sorted(unique.values(), key=order)
 
 
+def _warn(message: str) -> None:
+    warnings.warn(message, PluginWarning, stacklevel=3)
+
+
 def _skip(registry: Registries, source: PluginSource, exc: BaseException) -> None:
     registry.failures.append(Failure(source, exc))
-    warnings.warn(str(registry.failures[-1]), stacklevel=3)
+    _warn(str(registry.failures[-1]))
 
 
 def load_registry(
@@ -138,7 +170,7 @@ def load_registry(
         source = _source_of(ep)
         try:
             plugin = ep.load()
-        except Exception as exc:  # a broken third-party plugin must not take the others down
+        except (Exception, SystemExit) as exc:  # a broken plugin must not take the others down
             if strict:
                 raise PluginLoadError(f"plugin {source} failed to import: {exc}") from exc
             _skip(registry, source, exc)
@@ -147,15 +179,16 @@ def load_registry(
     candidates.extend(extra_plugins)
     for plugin, source in candidates:
         try:
-            register_plugin(registry, plugin, source)
-        except DuplicateNameError as exc:
-            if strict:
+            notes = register_plugin(registry, plugin, source, strict=strict)
+        except (Exception, SystemExit) as exc:
+            if strict and isinstance(exc, DuplicateNameError):
                 raise
-            _skip(registry, source, exc)
-        except Exception as exc:
             if strict:
                 raise PluginLoadError(f"plugin {source} failed to register: {exc}") from exc
             _skip(registry, source, exc)
+            continue
+        for note in notes:
+            _warn(note)
     return registry
 
 

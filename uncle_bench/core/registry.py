@@ -2,9 +2,10 @@
 
 A :class:`Registry` ``[T]`` knows its kind's name, checks what is registered (a base class, a
 callable, a list of names), answers an unknown name with close matches ("did you mean") and
-records a name that two plugins register as a *clash*: the name then fails on use with one line
-naming both sources, while every other name keeps working. A new kind of plugin is one entry in
-:data:`KIND_SPECS`.
+records a name that two third-party plugins register as a *clash*: the name then fails on use
+with one line naming both sources, while every other name keeps working. A registration that is
+not used (a third-party name a built-in already has) is recorded as :class:`Dropped`. A new kind
+of plugin is one entry in :data:`KIND_SPECS`.
 """
 
 from __future__ import annotations
@@ -18,11 +19,13 @@ from uncle_bench.core.interfaces import CLStrategy, DatasetAdapter
 __all__ = [
     "PluginError",
     "PluginLoadError",
+    "PluginWarning",
     "DuplicateNameError",
     "UnknownNameError",
     "PluginSource",
     "Entry",
     "Failure",
+    "Dropped",
     "Registry",
     "Registries",
     "KIND_SPECS",
@@ -39,6 +42,11 @@ class PluginError(Exception):
 
 class PluginLoadError(PluginError):
     """A plugin could not be imported or its registration hook failed."""
+
+
+class PluginWarning(UserWarning):
+    """A plugin was skipped, or one of its names dropped or left unusable; the message names the
+    distribution (the command line prints it as one ``warning:`` line)."""
 
 
 class DuplicateNameError(PluginError):
@@ -90,6 +98,23 @@ class Failure:
         return f"plugin {self.source} failed: {type(self.error).__name__}: {self.error}"
 
 
+@dataclass(frozen=True)
+class Dropped:
+    """A registration that is not used, while the rest of its plugin is: a third-party name a
+    built-in already has, or a plugin command the command line refuses."""
+
+    kind: str
+    name: str
+    source: PluginSource
+    #: why, as the end of "plugin P registers strategy 'x', ..."
+    reason: str
+
+    def __str__(self) -> str:
+        singular = KIND_SPECS[self.kind][0]
+        return (f"plugin {self.source.distribution} {self.source.version} registers {singular} "
+                f"{self.name!r}, {self.reason}")
+
+
 @dataclass
 class Registry(Generic[T]):
     """The registered objects of one kind, by name.
@@ -118,13 +143,16 @@ class Registry(Generic[T]):
     def __len__(self) -> int:
         return len(self.entries)
 
+    def clash_message(self, name: str) -> str:
+        """One line naming every source of the clashing ``name``."""
+        sources = self.clashes[name]
+        others = " and by ".join(str(s) for s in sources[1:])
+        return (f"{self.singular} name {name!r} is registered twice: by {sources[0]} and by "
+                f"{others}; uninstall one of them")
+
     def entry(self, name: str) -> Entry[T]:
         if name in self.clashes:
-            sources = self.clashes[name]
-            raise DuplicateNameError(
-                f"{self.singular} name {name!r} is registered twice: by {sources[0]} and by "
-                f"{sources[1]}; uninstall one of them"
-            )
+            raise DuplicateNameError(self.clash_message(name))
         if name in self.entries:
             return self.entries[name]
         known = ", ".join(self.names()) or "(none registered)"
@@ -157,6 +185,14 @@ class Registry(Generic[T]):
         """Record that ``source`` also registers ``name``; the name then fails on use."""
         first = self.entries[name].source
         self.clashes.setdefault(name, [first]).append(source)
+
+    def replace(self, name: str, obj: T, description: str, source: PluginSource) -> list[PluginSource]:
+        """Put ``obj`` under ``name`` in place of what is there; return the sources it replaced
+        (the entry's and those of a clash on the name, which is then usable again)."""
+        self.validate(name, obj, source)
+        replaced = self.clashes.pop(name, None) or [self.entries[name].source]
+        self.entries[name] = Entry(self.kind, name, obj, description, source)
+        return replaced
 
 
 def _subclass_of(base: type) -> Callable[[Any], str | None]:
@@ -204,6 +240,8 @@ class Registries:
     )
     plugins: list[PluginSource] = field(default_factory=list)
     failures: list[Failure] = field(default_factory=list)
+    #: registrations that are not used (their plugins' other names are)
+    dropped: list[Dropped] = field(default_factory=list)
 
     def __getitem__(self, kind: str) -> Registry:
         if kind not in self.kinds:
@@ -253,6 +291,15 @@ class Registries:
             if names:
                 out[kind] = names
         return out
+
+    def drop(self, kind: str, name: str, source: PluginSource, reason: str) -> Dropped:
+        """Record that ``source``'s registration of ``name`` is not used, removing its entry if
+        it holds one; return the record (its ``str`` is the warning to give)."""
+        entry = self[kind].entries.get(name)
+        if entry is not None and entry.source == source:
+            del self[kind].entries[name]
+        self.dropped.append(Dropped(kind, name, source, reason))
+        return self.dropped[-1]
 
     def clashes(self) -> list[tuple[str, str, list[PluginSource]]]:
         """``(kind, name, sources)`` for every name registered by more than one plugin."""
