@@ -36,17 +36,31 @@ def _numpy_interval(values, n_resamples=RESAMPLES, seed=RESAMPLE_SEED):
 # -- intervals -------------------------------------------------------------------------------
 
 
+def _same(got, expected):
+    """Equal up to floating-point rounding (the module sums the resamples in another order)."""
+    return got == pytest.approx(expected, rel=1e-12, abs=1e-12)
+
+
 def test_the_interval_is_the_documented_percentile_bootstrap():
     values = [29.09, 35.52, 27.40, 31.0]
-    assert bootstrap_interval(values) == _numpy_interval(values)
+    assert _same(bootstrap_interval(values), _numpy_interval(values))
     # the entry's interval uses its seeds in ascending order, whatever the mapping's order
     (r,) = rank_entries({"finetune": {2: 27.40, 0: 29.09, 3: 31.0, 1: 35.52}})
-    assert (r.low, r.high) == _numpy_interval(values)
+    assert _same((r.low, r.high), _numpy_interval(values))
     assert r.mean == pytest.approx(np.mean(values)) and r.n == 4
     # another resampling seed gives other numbers (the seed is used)
     six = values + [24.3, 33.1]
-    assert bootstrap_interval(six, seed=1) == _numpy_interval(six, seed=1)
+    assert _same(bootstrap_interval(six, seed=1), _numpy_interval(six, seed=1))
     assert bootstrap_interval(six, seed=1) != bootstrap_interval(six)
+    # many seeds (nearly every resample distinct), another level and B
+    rng = np.random.default_rng(7)
+    for n in (5, 12):
+        x = list(rng.normal(30.0, 4.0, n))
+        assert _same(bootstrap_interval(x), _numpy_interval(x))
+    x = list(rng.normal(0.0, 1.0, 9))
+    idx = np.random.default_rng(RESAMPLE_SEED).integers(0, 9, size=(999, 9))
+    expected = tuple(np.percentile(np.asarray(x)[idx].mean(axis=1), [5.0, 95.0]))
+    assert _same(bootstrap_interval(x, level=0.9, resamples=999), expected)
 
 
 def test_hand_checkable_intervals():
@@ -143,6 +157,8 @@ def test_rank_intervals_of_a_chain():
     ({"ewc": {0: "12"}}, "entry 'ewc': seed 0 has score '12', expected a number"),
     ({"ewc": {0: True}}, "entry 'ewc': seed 0 has score True, expected a number"),
     ({"ewc": [1.0, 2.0]}, "entry 'ewc': expected a mapping seed -> score, got list"),
+    ({"ewc": {0: 1.0, "s1": 2.0}}, "entry 'ewc': seed 's1' is not an integer"),
+    ([("ewc", {0: 1.0})], "entries: expected a mapping name -> {seed: score}, got list"),
 ])
 def test_bad_scores_are_named(entries, message):
     with pytest.raises(ValueError) as err:

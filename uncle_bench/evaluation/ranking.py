@@ -41,10 +41,19 @@ only on :math:`n`, never on the other entries or their order), and
     m_b = \frac{1}{n} \sum_{t=1}^{n} x_{i^{(b)}_t}, \qquad
     [\mathrm{low}, \mathrm{high}] = [\, q_{2.5}(m),\; q_{97.5}(m) \,]
 
-with :math:`q_p` the :math:`p`-th percentile of :math:`m_1, \dots, m_B` by
-``numpy.percentile`` (linear interpolation between order statistics). One seed: no interval
-(NaN). Identical scores give a point. With three seeds each constant resample has probability
-1/27 > 2.5 %, so the interval is :math:`[\min x, \max x]`.
+with :math:`q_p` the :math:`p`-th percentile of :math:`m_1, \dots, m_B` by linear
+interpolation between order statistics (``numpy.percentile``'s default): with
+:math:`m_{(0)} \le \dots \le m_{(B-1)}` sorted, :math:`h = (B - 1)\,p / 100`,
+:math:`j = \lfloor h \rfloor`, :math:`q_p = m_{(j)} + (h - j)(m_{(j+1)} - m_{(j)})`. One seed:
+no interval (NaN). Identical scores give a point. With three seeds each constant resample has
+probability 1/27 > 2.5 %, so the interval is :math:`[\min x, \max x]`.
+
+*Computation.* :math:`m_b` depends only on how often each seed is drawn, so the resamples are
+grouped by their count vectors :math:`c \in \mathbb{N}^n` (at most 126 distinct ones of the
+10 000 for five seeds), each mean is computed once as :math:`x_1 + \frac{1}{n}\sum_t c_t
+(x_t - x_1)` and the order statistics are read from the groups' cumulative counts. This equals
+the formula above up to floating-point rounding (never in the sign of an exact 0: identical
+values give exactly their value).
 
 **Paired comparison.** For two ranked entries A and B with common seeds :math:`S`
 (:math:`|S| \ge` :data:`MIN_SEEDS`), :math:`d_s = \sigma\,(x_{A,s} - x_{B,s})` for
@@ -133,10 +142,31 @@ class EntryRank:
 
 
 @functools.lru_cache(maxsize=64)
-def _indices(n: int, resamples: int, seed: int) -> np.ndarray:
+def _resamples(n: int, resamples: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct count vectors of the resamples of ``n`` values (how often each value is
+    drawn) and how many of the ``resamples`` have each."""
     idx = np.random.default_rng(seed).integers(0, n, size=(resamples, n))
-    idx.flags.writeable = False
-    return idx
+    flat = (idx + n * np.arange(resamples)[:, None]).ravel()
+    counts = np.bincount(flat, minlength=resamples * n).reshape(resamples, n)
+    unique, weights = np.unique(counts, axis=0, return_counts=True)
+    unique.flags.writeable = weights.flags.writeable = False
+    return unique, weights
+
+
+def _order_statistic(means: np.ndarray, cumulative: np.ndarray, position: int) -> float:
+    """The ``position``-th (0-based) smallest resample mean: ``means`` sorted, ``cumulative``
+    their cumulative counts."""
+    return float(means[np.searchsorted(cumulative, position, side="right")])
+
+
+def _percentile(means: np.ndarray, cumulative: np.ndarray, p: float) -> float:
+    """:math:`q_p` by linear interpolation between order statistics (module docstring)."""
+    last = int(cumulative[-1]) - 1
+    h = last * p / 100.0
+    j = math.floor(h)
+    low = _order_statistic(means, cumulative, j)
+    high = _order_statistic(means, cumulative, min(j + 1, last))
+    return low + (h - j) * (high - low)
 
 
 def _check(level: float, resamples: int) -> None:
@@ -149,9 +179,12 @@ def _check(level: float, resamples: int) -> None:
 def _interval(x: np.ndarray, level: float, resamples: int, seed: int) -> tuple[float, float]:
     if x.size < 2:
         return math.nan, math.nan
-    means = x[_indices(x.size, resamples, seed)].mean(axis=1)
-    low, high = np.percentile(means, [50.0 * (1.0 - level), 50.0 * (1.0 + level)])
-    return float(low), float(high)
+    counts, weights = _resamples(x.size, resamples, seed)
+    means = x[0] + (counts * (x - x[0])).sum(axis=1) / x.size
+    order = np.argsort(means, kind="stable")
+    means, cumulative = means[order], np.cumsum(weights[order])
+    return (_percentile(means, cumulative, 50.0 * (1.0 - level)),
+            _percentile(means, cumulative, 50.0 * (1.0 + level)))
 
 
 def bootstrap_interval(values: Sequence[float], *, level: float = LEVEL,
@@ -167,6 +200,9 @@ def _scores(name: Hashable, by_seed: Mapping[int, float]) -> dict[int, float]:
     if not isinstance(by_seed, Mapping):
         raise ValueError(f"entry {name!r}: expected a mapping seed -> score, got "
                          f"{type(by_seed).__name__}")
+    for seed in by_seed:
+        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+            raise ValueError(f"entry {name!r}: seed {seed!r} is not an integer")
     out = {}
     for seed in sorted(by_seed):
         value = by_seed[seed]
