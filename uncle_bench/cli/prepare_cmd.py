@@ -4,7 +4,8 @@ re-check it, and write one sample as the training or evaluation code receives it
 A thin face over the ``DatasetAdapter`` methods ``prepare_dataset``, ``verify`` and
 ``inspect_sample`` (the adapter comes from the registry, so any dataset plugin can implement
 them). The root comes from ``--root``, else ``data.datasets.NAME.root`` of ``--config``, else the
-adapter's environment variable (the built-ins read ``UNCLE_BENCH_<NAME>_ROOT``).
+adapter's environment variable (the built-ins read ``UNCLE_BENCH_<NAME>_ROOT``). VKITTI's second
+root, ``--kitti-root``, is recorded by ``prepare``; ``verify`` and ``inspect`` reuse it.
 """
 
 from __future__ import annotations
@@ -71,13 +72,25 @@ _OPTION = typer.Option(None, "--option", help="a dataset option KEY=VALUE (repea
 _CONFIG = typer.Option(None, "--config", help="a run configuration whose data section to use")
 
 
+def _kitti_root(help: str):
+    return typer.Option(None, "--kitti-root", help=help)
+
+
+def _extra(kitti_root: str | None) -> dict[str, Any] | None:
+    return {"kitti_root": kitti_root} if kitti_root else None
+
+
+_KITTI_ROOT = _kitti_root("vkitti: the KITTI root of the lidar masks (default: the one prepare "
+                          "recorded in the manifest)")
+
+
 def prepare(
     dataset: str = typer.Argument(..., help="registered dataset name (kitti, waymo, ...)"),
     root: str = _ROOT,
     out: str = typer.Option(None, "--out", help="folder of the manifest and derived files "
                             "(default ROOT/.uncle-bench/NAME)"),
-    kitti_root: str = typer.Option(None, "--kitti-root", help="vkitti: the KITTI root whose "
-                                   "lidar masks sample its sparse depth"),
+    kitti_root: str = _kitti_root("vkitti: the KITTI root whose lidar masks sample its sparse "
+                                  "depth (recorded in the manifest for verify, inspect and runs)"),
     force: bool = typer.Option(False, "--force", help="scan again even if a manifest exists"),
     option: list[str] = _OPTION,
     config: str = _CONFIG,
@@ -86,8 +99,7 @@ def prepare(
     """Scan a downloaded dataset once and write its manifest: the sorted train and test lists,
     every file's size, the derived sparse depth where the dataset has none, and the checksum a
     run records as its data fingerprint. Resumable: derived files already written are reused."""
-    adapter = _adapter(dataset, root, option, config, out,
-                       {"kitti_root": kitti_root} if kitti_root else None)
+    adapter = _adapter(dataset, root, option, config, out, _extra(kitti_root))
     try:
         summary = adapter.prepare_dataset(force=force, echo=lambda m: typer.echo(m, err=True))
     except _DATA_ERRORS as exc:
@@ -103,19 +115,25 @@ def verify(
     dataset: str = typer.Argument(..., help="registered dataset name"),
     root: str = _ROOT,
     prepared: str = typer.Option(None, "--prepared", help="the folder prepare wrote (--out)"),
+    kitti_root: str = _KITTI_ROOT,
     option: list[str] = _OPTION,
     config: str = _CONFIG,
 ) -> None:
     """Re-check a prepared dataset: the manifest's checksum, every file's presence and size, and
     that the first and last sample of each split read. Exits 2 and lists the problems if any."""
-    adapter = _adapter(dataset, root, option, config, prepared)
-    problems = adapter.verify()
+    adapter = _adapter(dataset, root, option, config, prepared, _extra(kitti_root))
+    try:
+        problems = adapter.verify()
+        if not problems:
+            counts = f"{adapter.num_train()} train, {adapter.num_eval()} test samples"
+            fingerprint = adapter.fingerprint()
+    except _DATA_ERRORS as exc:
+        fail(str(exc))
     if problems:
         for line in problems:
             typer.echo(f"problem: {line}", err=True)
         fail(f"dataset {dataset}: {len(problems)} problem(s)")
-    typer.echo(f"dataset {dataset}: ok ({adapter.num_train()} train, {adapter.num_eval()} test "
-               f"samples; fingerprint {adapter.fingerprint()})")
+    typer.echo(f"dataset {dataset}: ok ({counts}; fingerprint {fingerprint})")
 
 
 def write_sample(sample: dict[str, Any], path: Path) -> None:
@@ -164,6 +182,7 @@ def inspect(
     index: int = typer.Option(0, "--index", help="sample index, in the sorted order of the lists"),
     root: str = _ROOT,
     prepared: str = typer.Option(None, "--prepared", help="the folder prepare wrote (--out)"),
+    kitti_root: str = _KITTI_ROOT,
     png: bool = typer.Option(False, "--png", help="also write OUT.png: frames, sparse depth and "
                              "ground truth, colourised"),
     option: list[str] = _OPTION,
@@ -175,7 +194,7 @@ def inspect(
     float32 for the image as delivered, and key."""
     if split not in ("train", "test"):
         fail(f"--split must be train or test, got {split!r}")
-    adapter = _adapter(dataset, root, option, config, prepared)
+    adapter = _adapter(dataset, root, option, config, prepared, _extra(kitti_root))
     try:
         sample = adapter.inspect_sample(split, index)
     except _DATA_ERRORS as exc:

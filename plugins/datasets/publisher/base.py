@@ -318,6 +318,10 @@ class PublisherAdapter(DatasetAdapter):
         if not force and path.is_file():
             existing = mf.read(path, self.name)
             if existing["params"] == params:
+                local = self.local_paths()
+                if local and existing.get("local") != local:  # the same data, found elsewhere
+                    existing = {**existing, "local": local}
+                    mf.write(existing, path)
                 self._manifest = existing
                 return existing
             if echo:
@@ -332,10 +336,15 @@ class PublisherAdapter(DatasetAdapter):
                                    f"{root} ({result.get('layout', 'layout')}); expected "
                                    f"{self.expected_layout()}")
         body = mf.build(self.name, result["layout"], params, result["splits"], result["files"],
-                        result.get("tables"), prep.skipped)
+                        result.get("tables"), prep.skipped, self.local_paths())
         mf.write(body, path)
         self._manifest = body
         return body
+
+    def local_paths(self) -> dict[str, str]:
+        """Paths of this machine that ``prepare`` was given besides the root and that the
+        manifest keeps outside its checksum (none here; VKITTI's KITTI root)."""
+        return {}
 
     def prepare_dataset(self, *, force: bool = False, echo=None) -> dict[str, Any]:
         if self.resolved_format() == "uncle":

@@ -36,6 +36,7 @@ from .base import (
     read_depth_png,
     read_rgb,
 )
+from .file_checks import check_samples, read_numbers, read_text
 from .manifest import file_sizes
 
 CAMERAS = ("image_02", "image_03")
@@ -54,7 +55,9 @@ def parse_calib(path: Path) -> dict[str, np.ndarray]:
         raise DatasetError(f"KITTI calibration file not found: {path} (from the raw archive "
                            "<date>_calib.zip)")
     out = {}
-    for line in path.read_text().splitlines():
+    text = read_text(path, "KITTI calibration file", "'KEY: numbers' lines (P_rect_02: 12 "
+                     "numbers, ...) from <date>_calib.zip")
+    for line in text.splitlines():
         key, sep, value = line.partition(":")
         if not sep:
             continue
@@ -157,14 +160,16 @@ class KITTI(PublisherAdapter):
                 continue
             kpath = root / sample["intrinsics"]
             try:
-                values = np.loadtxt(kpath, dtype=np.float64, ndmin=1)
-            except (OSError, ValueError) as exc:
+                values = read_numbers(kpath, "intrinsics file", "9 numbers (a 3x3 matrix)")
+            except OSError as exc:
                 raise DatasetError(f"intrinsics file {kpath} cannot be read: {exc}") from None
             sample["K"] = check_intrinsics(values, str(kpath)).ravel().tolist()
             test.append(sample)
             used.update(v for k, v in sample.items() if k not in ("key", "K"))
+        splits = {"train": train, "test": test}
+        check_samples(prep, splits, lambda name: root / name)
         files = file_sizes({name: root / name for name in used})
-        return {"layout": "kitti-depth-completion+raw", "splits": {"train": train, "test": test},
+        return {"layout": "kitti-depth-completion+raw", "splits": splits,
                 "files": files, "tables": {"intrinsics": tables}}
 
     def load(self, split, sample) -> Frames:

@@ -9,11 +9,13 @@ A manifest is one JSON file, ``<prepared>/manifest.json``::
      "tables": {...},                       # shared values samples refer to (intrinsics per camera)
      "files": {"path": size, ...},          # every file the samples read, with its size in bytes
      "skipped": [{"path": ..., "reason": ...}],   # entries left out (bad or too few points)
-     "checksum": "sha256 of the canonical JSON of everything above"}
+     "checksum": "sha256 of the canonical JSON of everything above",
+     "local": {...}}                        # optional: this machine's paths (outside the checksum)
 
 Paths of the download are relative to ``--root``; derived files (the sparse depth a dataset
 lacks, extracted frames) start with ``@prepared/`` and live under the prepared folder; a second
-root (VKITTI's KITTI lidar masks) is ``@kitti/``. The checksum is what a run records as its data
+root (VKITTI's KITTI lidar masks) is ``@kitti/``, and where it was is kept in ``local`` (so
+``verify`` and ``inspect`` find it again). The checksum is what a run records as its data
 fingerprint: two machines with the same download and the same options get the same checksum.
 
 Writes are atomic (temporary file, fsync, rename): an interrupted prepare leaves no manifest, and
@@ -44,9 +46,13 @@ def canonical(obj: Any) -> bytes:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False).encode()
 
 
+#: manifest keys the checksum leaves out
+UNCHECKED = ("checksum", "local")
+
+
 def checksum(body: dict[str, Any]) -> str:
-    """SHA-256 of the canonical JSON of ``body`` without its ``checksum``."""
-    return hashlib.sha256(canonical({k: v for k, v in body.items() if k != "checksum"})).hexdigest()
+    """SHA-256 of the canonical JSON of ``body`` without its ``checksum`` and ``local``."""
+    return hashlib.sha256(canonical({k: v for k, v in body.items() if k not in UNCHECKED})).hexdigest()
 
 
 def params_tag(params: dict[str, Any]) -> str:
@@ -56,8 +62,11 @@ def params_tag(params: dict[str, Any]) -> str:
 
 def build(dataset: str, layout: str, params: dict[str, Any], splits: dict[str, list[dict]],
           files: dict[str, int], tables: dict[str, Any] | None = None,
-          skipped: list[dict] | None = None) -> dict[str, Any]:
-    body = {
+          skipped: list[dict] | None = None, local: dict[str, Any] | None = None
+          ) -> dict[str, Any]:
+    """The manifest of one scan; ``local`` (this machine's paths, e.g. a second root) is kept
+    outside the checksum and left out when empty."""
+    body: dict[str, Any] = {
         "format": FORMAT, "version": VERSION, "dataset": dataset, "layout": layout,
         "params": params,
         "splits": {name: sorted(samples, key=lambda s: s["key"]) for name, samples in splits.items()},
@@ -69,6 +78,8 @@ def build(dataset: str, layout: str, params: dict[str, Any], splits: dict[str, l
         if len(set(keys)) != len(keys):
             raise DatasetError(f"dataset {dataset!r}: duplicate sample keys in split {name!r}")
     body["checksum"] = checksum(body)
+    if local:
+        body["local"] = dict(local)
     return body
 
 

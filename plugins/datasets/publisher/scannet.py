@@ -44,6 +44,7 @@ from .base import (
     relative_pose,
     write_depth_png,
 )
+from .file_checks import read_text
 
 SIZE = (480, 640)
 CROP = (448, 608)
@@ -164,7 +165,8 @@ def fast_points(rgb: np.ndarray, depth: np.ndarray, count: int, seed: int) -> np
 def _split_list(root: Path, name: str) -> list[str] | None:
     for cand in (root / f"scannetv2_{name}.txt", root / "Tasks" / "Benchmark" / f"scannetv2_{name}.txt"):
         if cand.is_file():
-            return [ln.strip() for ln in cand.read_text().splitlines() if ln.strip()]
+            text = read_text(cand, "ScanNet split list", "one scene name (sceneXXXX_XX) per line")
+            return [ln.strip() for ln in text.splitlines() if ln.strip()]
     return None
 
 

@@ -42,6 +42,7 @@ from .base import (
     read_rgb,
     read_uint16,
 )
+from .file_checks import check_samples, depth_problem, read_text
 from .manifest import file_sizes
 
 VARIATIONS = ("15-deg-left", "15-deg-right", "30-deg-left", "30-deg-right", "clone", "fog",
@@ -67,7 +68,8 @@ def read_table(path: Path, columns: int) -> dict[tuple[int, int], np.ndarray]:
     """``{(frame, camera): values}`` of a VKITTI text table with a header line."""
     if not path.is_file():
         raise DatasetError(f"VKITTI file not found: {path} (from vkitti_2.0.3_textgt.tar)")
-    lines = path.read_text().splitlines()
+    lines = read_text(path, "VKITTI table", f"a header line, then rows of {columns} numbers "
+                      "(from vkitti_2.0.3_textgt.tar)").splitlines()
     out = {}
     for number, line in enumerate(lines[1:], start=2):
         parts = line.split()
@@ -114,13 +116,23 @@ class VirtualKITTI(PublisherAdapter):
               "one tree (europe.naverlabs.com/proxy-virtual-worlds-vkitti-2), plus a KITTI root "
               "for the lidar masks")
 
+    def _given_kitti_root(self) -> str | None:
+        return self.parsed.kitti_root or os.environ.get("UNCLE_BENCH_KITTI_ROOT") or None
+
     def kitti_root(self) -> Path:
-        value = self.parsed.kitti_root or os.environ.get("UNCLE_BENCH_KITTI_ROOT")
+        """The option ``kitti_root``, else ``$UNCLE_BENCH_KITTI_ROOT``, else the KITTI root the
+        manifest records from ``prepare``."""
+        recorded = (self._manifest or {}).get("local", {}).get("kitti_root")
+        value = self._given_kitti_root() or recorded
         if not value:
             raise DatasetError("dataset 'vkitti' samples its sparse depth with KITTI lidar masks: "
                                "name the KITTI root with --kitti-root, the option kitti_root or "
                                "$UNCLE_BENCH_KITTI_ROOT")
         return Path(value).expanduser()
+
+    def local_paths(self) -> dict[str, str]:
+        given = self._given_kitti_root()
+        return {"kitti_root": os.path.abspath(Path(given).expanduser())} if given else {}
 
     def manifest_params(self) -> dict[str, Any]:
         params = super().manifest_params()
@@ -197,6 +209,7 @@ class VirtualKITTI(PublisherAdapter):
                         for k in ("image", "ground_truth", "prev", "next"):
                             if k in sample:
                                 used[sample[k]] = root / sample[k]
+        check_samples(prep, splits, self.resolve, {"mask": depth_problem})
         for s in splits["train"] + splits["test"]:
             used[s["mask"]] = kroot / s["mask"][len(KITTI_PREFIX):]
         return {"layout": "vkitti-2.0.3", "splits": splits, "files": file_sizes(used)}

@@ -35,6 +35,7 @@ from .base import (
     read_rgb,
     relative_pose,
 )
+from .file_checks import check_samples, numbers_problem, read_numbers, read_text
 from .manifest import file_sizes
 
 KINDS = ("image", "sparse_depth", "validity_map", "ground_truth", "absolute_pose", "intrinsics")
@@ -49,16 +50,29 @@ class VOIDOptions(PublisherOptions):
     gap: int = Field(10, ge=1, description="triplet gap: frames t-gap, t, t+gap")
 
 
+POSE = "a 3x4 or 4x4 matrix (camera to world) as text"
+INTRINSICS = "a 3x3 matrix (9 numbers) or 4x4 (16) as text"
+LIST = "one path per line, relative to void_release/"
+
+
 def read_pose(path: Path) -> np.ndarray:
     try:
-        values = np.loadtxt(path, dtype=np.float64, ndmin=1).ravel()
-    except (OSError, ValueError) as exc:
+        values = read_numbers(path, "pose file", POSE).ravel()
+    except OSError as exc:
         raise DatasetError(f"pose file {path} cannot be read: {exc}") from None
     if values.size not in (12, 16):
         raise DatasetError(f"pose file {path}: {values.size} numbers; expected a 3x4 or 4x4 matrix")
     pose = np.eye(4)
     pose[:3] = values.reshape(-1, 4)[:3]
     return pose
+
+
+def _pose_problem(path: Path) -> str | None:
+    return numbers_problem(path, (12, 16), "pose", POSE)
+
+
+def _intrinsics_problem(path: Path) -> str | None:
+    return numbers_problem(path, (9, 16), "intrinsics", INTRINSICS)
 
 
 class VOID(PublisherAdapter):
@@ -84,7 +98,8 @@ class VOID(PublisherAdapter):
                     raise DatasetError(f"dataset 'void': list {path} not found; expected "
                                        f"{self.source}")
                 continue
-            lists[kind] = [ln.strip() for ln in path.read_text().splitlines() if ln.strip()]
+            text = read_text(path, "dataset 'void': list", LIST)
+            lists[kind] = [ln.strip() for ln in text.splitlines() if ln.strip()]
         n = len(lists["image"])
         for kind, lines in lists.items():
             if len(lines) != n:
@@ -141,6 +156,9 @@ class VOID(PublisherAdapter):
             for split in splits:
                 splits[split] = [s for s in splits[split]
                                  if not missing & {v for v in s.values() if isinstance(v, str)}]
+        check_samples(prep, splits, lambda name: root / name, {
+            "intrinsics": _intrinsics_problem, "absolute_pose": _pose_problem,
+            "pose_prev_file": _pose_problem, "pose_next_file": _pose_problem})
         return {"layout": f"void_release/void_{opts.density}", "splits": splits, "files": files}
 
     def load(self, split, sample) -> Frames:
@@ -153,8 +171,8 @@ class VOID(PublisherAdapter):
         gt = read_depth_png(r(sample["ground_truth"]), "ground truth")
         k_path = r(sample["intrinsics"])
         try:
-            k = np.loadtxt(k_path, dtype=np.float64, ndmin=1)
-        except (OSError, ValueError) as exc:
+            k = read_numbers(k_path, "intrinsics file", INTRINSICS)
+        except OSError as exc:
             raise DatasetError(f"intrinsics file {k_path} cannot be read: {exc}") from None
         frames = Frames(image=image, sparse_depth=sparse, validity=validity, ground_truth=gt,
                         intrinsics=check_intrinsics(k, str(k_path)))
