@@ -67,6 +67,8 @@ class ANCL(EWC):
     name = "ancl"
     Params = ANCLParams
     _in_stage_keys = ("stage", "anchor", "aux_model", "aux_optimizer", "aux_fisher_sum", "aux_steps")
+    #: its step hooks do nothing in stage 1 (no auxiliary network before stage 2; EWC's hooks)
+    first_observed_stage = 2
 
     def __init__(self, params=None):
         super().__init__(params)

@@ -44,6 +44,8 @@ class LwF(CLStrategy):
     Params = LwFParams
     #: stage 1 trains as Finetuned (no earlier model or data); its after_stage still runs
     first_changed_stage = 2
+    #: its step hooks do nothing in stage 1 (no frozen model: loss_terms returns {})
+    first_observed_stage = 2
 
     def __init__(self, params=None):
         super().__init__(params)

@@ -408,17 +408,34 @@ class CLStrategy(abc.ABC):
     #: strategy trains exactly like Finetuned). Stage k's training is what the model, pose net,
     #: optimizer, RNG, batch stream and loss log are after its last step, before
     #: ``after_stage``. Stages before it are trained as Finetuned trains them, so the shared-stage
-    #: cache reuses them across strategies (:mod:`uncle_bench.engine.cache`); ``after_stage``
-    #: still runs on a reused stage. Declare 2 only if ``before_stage``, ``transform_batches``,
-    #: ``loss_terms`` and ``after_step`` of stage 1 leave the model, the optimizer, the global
-    #: RNG and the logged loss terms as Finetuned's (return ``{}`` from ``loss_terms``, not a
-    #: zero term) and keep no state from those steps that ``after_stage`` or later stages read.
-    #: The default, 1, is always safe: every stage is this strategy's own.
+    #: cache may reuse them across strategies (:mod:`uncle_bench.engine.cache`): such a stage's
+    #: ``before_stage`` and ``after_stage`` still run, its steps do not. Declare 2 only if
+    #: ``before_stage``, ``transform_batches``, ``loss_terms`` and ``after_step`` of stage 1
+    #: leave the model, the optimizer, the global RNG and the logged loss terms as Finetuned's
+    #: (return ``{}`` from ``loss_terms``, not a zero term) and keep no state from those steps
+    #: that ``after_stage`` or later stages read. The default, 1, is always safe: every stage is
+    #: this strategy's own. A strategy that overrides one of those four hooks gets its stages
+    #: from the cache only before :attr:`first_observed_stage` as well.
+    #: ``check_strategy`` (``uncle_bench.api.testing``, check (f)) fails a declaration that a
+    #: run given Finetuned's training of those stages contradicts.
     first_changed_stage: ClassVar[int | None] = 1
+    #: The first stage whose steps this strategy's step hooks (``before_stage``,
+    #: ``transform_batches``, ``loss_terms``, ``after_step``) may observe or act on (``None``:
+    #: none). The engine reads it only for a strategy that overrides one of those hooks: a stage
+    #: before both this and :attr:`first_changed_stage` is taken from the shared-stage cache,
+    #: any other stage is keyed with the strategy and trained for it. Declare 2 only if those
+    #: hooks are no-ops in stage 1 (the batches unchanged, no loss term, no state kept from the
+    #: steps), as the built-ins' are; ``check_strategy`` verifies it (check (f)). The
+    #: declaration covers the hooks of the class that sets it and of its bases: a subclass that
+    #: overrides a step hook again (or an instance that sets one) observes the steps from stage 1
+    #: until it declares this itself. The default, 1, is always safe.
+    first_observed_stage: ClassVar[int | None] = 1
 
     def changes_training(self, stage: int) -> bool:
         """Whether this strategy (with its ``params``) can make stage ``stage``'s training differ
-        from Finetuned's; default: from :attr:`first_changed_stage` on."""
+        from Finetuned's; default: from :attr:`first_changed_stage` on. The shared-stage cache
+        also keys a stage with the strategy when the strategy may observe its steps
+        (:attr:`first_observed_stage`), whatever this returns."""
         first = self.first_changed_stage
         return first is not None and stage >= first
 

@@ -11,11 +11,17 @@ those of a run that trained the stage itself.
 
 Entries are keyed by :func:`uncle_bench.engine.identity.training_key`: the chain of the model,
 the seed, the code, torch build, thread count and device, and per stage the dataset's
-fingerprint, the training and loss settings and the strategy only where
-``CLStrategy.changes_training(stage)`` says it changes that stage. None of the six built-ins
-changes stage 1, so stage 1 of a model on a dataset is trained once for all of them, and a
-sequence that starts with the same datasets (``nyu_v2-void`` in ``nyu_v2-void-scannet``) reuses
-the shared stages as long as the strategy's keys agree.
+fingerprint, the training and loss settings and the strategy where
+``CLStrategy.changes_training(stage)`` says it changes that stage **or** where it may observe the
+stage's steps. A stage from the cache runs no step, so a strategy that overrides a hook that runs
+before or during the steps (``before_stage``, ``transform_batches``, ``loss_terms``,
+``after_step``: :data:`~uncle_bench.engine.identity.STEP_HOOKS`) is keyed with its identity from
+stage 1, and so trains its stages itself, whatever its ``first_changed_stage`` says, unless it
+declares ``first_observed_stage`` (those hooks are no-ops before it; ``check_strategy`` verifies
+both declarations). None of the six built-ins changes or observes stage 1, so stage 1 of a model
+on a dataset is trained once for all of them, and a sequence that starts with the same datasets
+(``nyu_v2-void`` in ``nyu_v2-void-scannet``) reuses the shared stages as long as the strategy's
+keys agree.
 
 A file ``ROOT/ab/abcdef....pt`` per key, written atomically (temporary file, fsync, rename):
 concurrent writers of one key write the same content, and the last rename wins. A plain run uses
@@ -37,7 +43,13 @@ from uncle_bench.core.atomic import atomic_torch_save, ensure_free_space
 from uncle_bench.core.interfaces import StageContext
 from uncle_bench.core.seeding import rng_state, set_rng_state
 from uncle_bench.engine.config import stable_hash
-from uncle_bench.engine.identity import environment_identity, training_key, untrained_training_key
+from uncle_bench.engine.identity import (
+    environment_identity,
+    step_hooks,
+    strategy_in_key,
+    training_key,
+    untrained_training_key,
+)
 from uncle_bench.engine.optim import total_steps
 from uncle_bench.engine.training import StageLog
 
@@ -138,9 +150,11 @@ def _device_name(device: torch.device) -> str:
     return device.type
 
 
-def run_training_keys(run: "RunState") -> list[str]:
-    """The training key of every stage of ``run`` (index k-1 for stage k), computed once."""
-    if run.training_keys:
+def run_training_keys(run: "RunState", *, trust_declaration: bool = False) -> list[str]:
+    """The training key of every stage of ``run`` (index k-1 for stage k), computed once (kept
+    in ``run.training_keys``). ``trust_declaration``: the keys of the strategy's declaration
+    alone (:func:`~uncle_bench.engine.identity.strategy_in_key`), computed afresh and not kept."""
+    if run.training_keys and not trust_declaration:
         return run.training_keys
     config = run.config
     factory = run.registry.model(config.model.name)
@@ -152,10 +166,34 @@ def run_training_keys(run: "RunState") -> list[str]:
     keys, previous = [], untrained_training_key(config, environment)
     for k, adapter in enumerate(run.adapters, start=1):
         previous = training_key(previous, config, stable_hash(adapter.fingerprint()), k,
-                                run.strategy)
+                                run.strategy, trust_declaration=trust_declaration)
         keys.append(previous)
+    if trust_declaration:
+        return keys
+    _explain_observed(run)
     run.training_keys = keys
     return keys
+
+
+def _explain_observed(run: "RunState") -> None:
+    """Say so when the strategy's declaration would share a stage that its step hooks make its
+    own (the stage is then trained for it, not taken from the cache)."""
+    strategy = run.strategy
+    own = [k for k in range(1, len(run.adapters) + 1)
+           if not strategy.changes_training(k) and strategy_in_key(strategy, k)]
+    if own:
+        run.echo(f"strategy {run.config.strategy.name!r} overrides "
+                 f"{', '.join(step_hooks(strategy))}, which a stage taken from the shared-stage "
+                 f"cache does not run: {_stages(own)} trained for it "
+                 "(set first_observed_stage where those hooks do nothing; check_strategy "
+                 "verifies it)")
+
+
+def _stages(stages: list[int]) -> str:
+    """``stage 1 is`` / ``stages 1, 2 are``."""
+    if len(stages) == 1:
+        return f"stage {stages[0]} is"
+    return f"stages {', '.join(map(str, stages))} are"
 
 
 def _cache_of(run: "RunState") -> StageCache | None:

@@ -6,8 +6,9 @@ training samples out). Equal keys mean equal results (on one
 torch build and thread count), so a key can name a cached stage.
 
 ``training_key`` is the key of the shared-stage cache: the same chain, but with the strategy only
-in the stages whose training it changes (``CLStrategy.changes_training``), and with the code,
-torch build, thread count and device (``environment_identity``) at its root.
+in the stages whose training it changes (``CLStrategy.changes_training``) or whose steps it may
+observe (:func:`strategy_in_key`), and with the code, torch build, thread count and device
+(``environment_identity``) at its root.
 """
 
 from __future__ import annotations
@@ -26,7 +27,12 @@ from uncle_bench.core.interfaces import CLStrategy, DatasetAdapter
 from uncle_bench.engine.config import RunConfig, stable_hash
 
 __all__ = ["stage_key", "untrained_key", "training_key", "untrained_training_key",
-           "environment_identity", "source_fingerprint", "torch_build"]
+           "environment_identity", "source_fingerprint", "torch_build", "STEP_HOOKS",
+           "step_hooks", "first_observed_stage", "strategy_in_key"]
+
+#: the ``CLStrategy`` hooks that run before or during a stage's steps: a strategy that overrides
+#: one can observe or change the steps, which a stage taken from the cache does not run
+STEP_HOOKS = ("before_stage", "transform_batches", "loss_terms", "after_step")
 
 
 def _held_out(config: RunConfig) -> dict[str, Any]:
@@ -138,20 +144,68 @@ def untrained_training_key(config: RunConfig, environment: dict[str, Any]) -> st
     })
 
 
+def _defining_class(cls: type, attribute: str) -> type | None:
+    """The first class of ``cls``'s MRO whose body sets ``attribute``."""
+    return next((c for c in cls.__mro__ if attribute in vars(c)), None)
+
+
+def step_hooks(strategy: CLStrategy) -> list[str]:
+    """The :data:`STEP_HOOKS` that ``strategy`` overrides: in its class or a base below
+    ``CLStrategy``, or on the instance."""
+    own = getattr(strategy, "__dict__", {})
+    return [name for name in STEP_HOOKS
+            if name in own or _defining_class(type(strategy), name) is not CLStrategy]
+
+
+def first_observed_stage(strategy: CLStrategy) -> int | None:
+    """The first stage whose steps ``strategy`` may observe: ``None`` when it overrides no step
+    hook; else its ``first_observed_stage``, or 1 when a step hook is overridden below the class
+    that declares it (a subclass adding a hook) or on the instance, which the declaration does
+    not cover."""
+    hooks = step_hooks(strategy)
+    if not hooks:
+        return None
+    value = strategy.first_observed_stage
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+        name = getattr(strategy, "name", type(strategy).__name__)
+        raise ValueError(f"strategy {name!r}: first_observed_stage must be None or a stage "
+                         f"number >= 1, got {value!r}")
+    declared = _defining_class(type(strategy), "first_observed_stage")
+    own = getattr(strategy, "__dict__", {})
+    for hook in hooks:
+        if hook in own or not issubclass(declared, _defining_class(type(strategy), hook)):
+            return 1
+    return value
+
+
+def strategy_in_key(strategy: CLStrategy, stage: int, *, trust_declaration: bool = False) -> bool:
+    """Whether ``strategy`` enters stage ``stage``'s training key: where it changes the stage's
+    training (``changes_training``) or may observe its steps (:func:`first_observed_stage`).
+    ``trust_declaration`` reads ``changes_training`` alone: the keys under which
+    ``check_strategy`` serves a run the stages its declaration calls unchanged."""
+    if strategy.changes_training(stage):
+        return True
+    if trust_declaration:
+        return False
+    first = first_observed_stage(strategy)
+    return first is not None and stage >= first
+
+
 def training_key(previous: str, config: RunConfig, dataset_fingerprint: Any, stage: int,
-                 strategy: CLStrategy) -> str:
+                 strategy: CLStrategy, *, trust_declaration: bool = False) -> str:
     """The key of stage ``stage``'s training: the previous stage's training key (the chain from
     :func:`untrained_training_key`: model, environment, the earlier datasets and strategies),
     the training and loss settings, the seed, this dataset's fingerprint, the validation samples
     held out of the training data (``eval.validation``, only when it is not 0), and the strategy (its
-    name, resolved params and code) only when ``strategy.changes_training(stage)``. Once
-    the strategy enters a key, every later key of the chain depends on it through ``previous``.
+    name, resolved params and code) only when :func:`strategy_in_key` (``trust_declaration``
+    passed on). Once the strategy enters a key, every later key of the chain depends on it
+    through ``previous``.
 
     Unlike :func:`stage_key` (the identity stored with each stage, strategy always included),
     equal training keys mean the same trained weights, optimizer, RNG and batch-stream state
-    for any strategies that do not change the stage."""
+    for any strategies that neither change nor observe the stage."""
     ident = config.identity()
-    changes = strategy.changes_training(stage)
+    changes = strategy_in_key(strategy, stage, trust_declaration=trust_declaration)
     return stable_hash({
         "previous": previous,
         "stage": stage,

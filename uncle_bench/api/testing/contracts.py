@@ -17,6 +17,11 @@ from uncle_bench.api.testing.runs import (
     contract_registry,
     tiny_config,
 )
+from uncle_bench.api.testing.shared_stages import (
+    SNAPSHOT_PARTS,
+    declared_unchanged,
+    shared_stage_runs,
+)
 from uncle_bench.api.testing.tiny import TINY_SEQUENCE, TinyA
 from uncle_bench.core.interfaces import (
     CLStrategy,
@@ -30,6 +35,7 @@ from uncle_bench.core.params import named_depth_parameters
 from uncle_bench.core.registry import Registries
 from uncle_bench.core.samples import EvalProtocol, EvalSample, TrainSample, collate
 from uncle_bench.engine.config import RunConfig, stable_hash
+from uncle_bench.engine.identity import step_hooks
 from uncle_bench.engine.runner import RunResult
 from uncle_bench.engine.stream import make_batch
 
@@ -71,7 +77,7 @@ def _difference(a: Any, b: Any, path: str = "state") -> str | None:
 
 
 def _short(value: Any, limit: int = 80) -> str:
-    text = repr(value)
+    text = " ".join(repr(value).split())  # one line, also for a tensor's repr
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
@@ -172,6 +178,47 @@ def _check_state(strategy: CLStrategy, strategy_cls: type, params, subject: str)
                     f"state_dict() than the original: {diff}")
 
 
+def _check_shared_stages(strategy_cls: type, params, config: RunConfig, registry: Registries,
+                         tmp_path, subject: str) -> None:
+    """Check (f): the stages the strategy declares unchanged, taken from Finetuned's training,
+    give the run that trains them itself (:mod:`uncle_bench.api.testing.shared_stages`)."""
+    check = "(f) shared stages"
+    strategy = strategy_cls(params)
+    stages = declared_unchanged(strategy, len(registry.sequence(config.sequence)))
+    if not stages:
+        return
+    try:
+        served, own = shared_stage_runs(config, registry, tmp_path)
+    except Exception as exc:  # noqa: BLE001 - the suite reports any failure as a check failure
+        raise _fail(subject, check, f"the tiny run raised {type(exc).__name__}: {exc}") from exc
+    declared = ("changes_training()" if strategy_cls.changes_training
+                is not CLStrategy.changes_training
+                else f"first_changed_stage = {strategy_cls.first_changed_stage!r}")
+    claim = (f"strategy {strategy_cls.name!r} declares stage(s) {', '.join(map(str, stages))} "
+             f"unchanged ({declared}), so the shared-stage cache may give it those stages as "
+             "Finetuned trained them (its before_stage and after_stage run, its steps do not)")
+    hooks = step_hooks(strategy)
+    advice = ((f"It overrides {', '.join(hooks)}: " if hooks else "")
+              + "declare first_changed_stage = 1 (the default) if its hooks act on those "
+              "stages' steps")
+    diff = next(((f"after stage {k}", d) for k in sorted(served.after_stage)
+                 for part in SNAPSHOT_PARTS
+                 if (d := _difference(served.after_stage[k][part], own.after_stage[k][part],
+                                      part)) is not None), None)
+    if diff is None and served.error is not None:
+        error = served.error
+        raise _fail(subject, check, f"{claim}, but that run raised {type(error).__name__}: "
+                    f"{error}. {advice}") from error
+    if diff is None and served.from_cache != len(stages):
+        raise _fail(subject, check, f"the run meant to take stage(s) {stages} from Finetuned's "
+                    f"training took {served.from_cache}")
+    if diff is None and (matrix := _matrix_difference(served.result, own.result)) is not None:
+        diff = ("in the results", matrix)
+    if diff is not None:
+        raise _fail(subject, check, f"{claim}, but that run differs from one that trains them "
+                    f"itself {diff[0]}: {diff[1]}. {advice}")
+
+
 def check_strategy(strategy_cls: type[CLStrategy], tmp_path: str | Path, *,
                    params: Mapping[str, Any] | None = None, model: str = "tiny",
                    registry: Registries | None = None) -> None:
@@ -192,7 +239,13 @@ def check_strategy(strategy_cls: type[CLStrategy], tmp_path: str | Path, *,
     ``torch.save``/``torch.load`` unchanged and a fresh instance's ``load_state_dict()`` gives an
     equal ``state_dict()`` (tensors equal); **(d) determinism**: a second identical run gives
     bit-identical matrices and stage keys; **(e) resume**: a run crashed before stage 3 and
-    continued with ``resume_run`` gives bit-identical matrices to the uninterrupted run.
+    continued with ``resume_run`` gives bit-identical matrices to the uninterrupted run;
+    **(f) shared stages** (only for a strategy that declares stage 1 unchanged:
+    ``first_changed_stage`` 2 or ``None``): a run given those stages as Finetuned trains them
+    (from the shared-stage cache: its ``before_stage`` and ``after_stage`` run, its steps do not)
+    equals a run that trains them itself, after every stage (model, optimizer, ``state_dict()``,
+    RNG, batch stream, loss log) and in every matrix. That also verifies
+    ``first_observed_stage``, which the cache trusts only within such a declaration.
     """
     subject = f"check_strategy({getattr(strategy_cls, '__name__', strategy_cls)!r})"
     validated = _check_params(strategy_cls, params, subject)
@@ -214,6 +267,7 @@ def check_strategy(strategy_cls: type[CLStrategy], tmp_path: str | Path, *,
         raise _fail(subject, "(e) resume", "the run crashed before stage 3 and resumed from the "
                     f"stage-2 checkpoint differs from the uninterrupted run: {diff} (does "
                     "state_dict() hold everything later stages use?)")
+    _check_shared_stages(strategy_cls, validated, config, registry, tmp_path, subject)
 
 
 def _check_model_outputs(model: DepthModel, batch, subject: str, setting: str) -> None:
