@@ -44,7 +44,9 @@ def build(
 ) -> None:
     """Write a static site (no network needed to view it): an index of the sequences, a page
     per sequence with sortable tables per track, and a page per run with its a_j^k heatmap,
-    error progression, loss history, provenance and a CSV of its rows."""
+    error progression, loss history, provenance and a CSV of its rows. A bundle that is refused
+    is skipped with one line naming it, the rest of the site is built, and the command exits 2
+    at the end."""
     from uncle_bench.reporting.site import DepthMapOptions, LeaderboardError, build_leaderboard
 
     if depth_maps and workdir is None:
@@ -58,13 +60,17 @@ def build(
     options = DepthMapOptions(workdir, samples) if depth_maps and workdir is not None else None
     try:
         summary = build_leaderboard(out, db=db, bundles=bundles, depth_maps=options,
-                                    tables=tables)
+                                    tables=tables, skip_rejected=True)
     except LeaderboardError as exc:
         fail(str(exc))
     for note in summary.notes:
         typer.echo(f"note: {note}", err=True)
+    for line in summary.skipped:
+        typer.echo(f"skipped {line}", err=True)
     typer.echo(f"wrote {len(summary.pages)} pages ({summary.runs} runs) to {out}; "
                f"open {out / 'index.html'}")
+    if summary.skipped:
+        fail(f"{len(summary.skipped)} bundle(s) skipped (named above); the site holds the rest")
 
 
 #: ``uncle-bench leaderboard verify BUNDLE [--rerun]``: the same command as ``verify-bundle``

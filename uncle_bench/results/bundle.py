@@ -2,7 +2,8 @@
 
 A bundle is what ``uncle-bench submit`` writes and what a pull request adds under
 ``leaderboard/submissions/``. The site is built from bundles, and CI verifies each one
-(:func:`load_bundle`: format, content hash, completeness, harness and protocol versions).
+(:func:`load_bundle`: limits and schema, content hash, completeness, harness and protocol
+versions); the site build skips a bundle that fails (:func:`scan_bundles`).
 
 Format (``format_version`` 1; keys of every object sorted on disk)::
 
@@ -32,9 +33,13 @@ Format (``format_version`` 1; keys of every object sorted on disk)::
   else: no duplicate, no cell outside the matrix, every value finite.
 * **Versions**: the protocol's major version must be this harness's (results of another protocol
   are never compared); a bundle of a newer harness than this one is refused (upgrade).
+* **Schema**: every key and type, the limits (file size, nesting depth, string and list lengths)
+  and the values a real run can have (errors >= 0 and RMSE >= MAE, counts >= 1, seeds >= 0,
+  ISO 8601 times): :mod:`uncle_bench.results.bundle_schema`, checked before anything else.
 
-A rejected bundle raises :class:`BundleError` naming the file and what is wrong (the missing cells
-as ``a_2^3 (synthetic-scannet after stage 3, mae)``).
+A rejected bundle raises :class:`BundleError` naming the file and what is wrong, on one line (a
+field by its JSON path, ``runs[0].rows[3].value: must be >= 0 (got -1.0)``; the missing cells as
+``a_2^3 (synthetic-scannet after stage 3, mae)``).
 """
 
 from __future__ import annotations
@@ -43,9 +48,9 @@ import datetime as dt
 import hashlib
 import itertools
 import json
-import math
 import os
 import re
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
@@ -56,6 +61,7 @@ from sqlalchemy.orm import Session
 import uncle_bench
 from uncle_bench.core.atomic import atomic_write_bytes
 from uncle_bench.evaluation.specs import METRICS, PROTOCOL_VERSION, UNITS
+from uncle_bench.results import bundle_schema as schema
 from uncle_bench.results.store import Result, ResultStore
 
 __all__ = [
@@ -72,26 +78,28 @@ __all__ = [
     "make_bundle",
     "missing_cells",
     "save_bundle",
+    "scan_bundles",
     "write_bundle",
 ]
 
 BUNDLE_FORMAT = "uncle-bench-bundle"
 BUNDLE_FORMAT_VERSION = 1
 
-_TOP_KEYS = ("format", "format_version", "harness_version", "protocol_version", "plugin",
-             "requested", "runs", "content_hash")
-_RUN_KEYS = ("run_id", "model", "strategy", "sequence", "datasets", "seed", "preset", "status",
-             "config", "config_hash", "harness_version", "protocol_version", "torch_version",
-             "num_threads", "device", "data_fingerprints", "plugins", "wall_time_s", "created_at",
-             "finished_at", "stages", "losses", "rows")
-_ROW_KEYS = ("stage", "eval_dataset", "eval_index", "metric", "value", "unit", "num_images")
-_STAGE_KEYS = ("stage", "train_dataset", "stage_key", "steps", "wall_time_s")
-_LOSS_KEYS = ("stage", "step", "name", "value")
-_REQUESTED_KEYS = ("models", "strategies", "sequences", "seeds", "preset")
+_REQUESTED_KEYS = tuple(schema.Requested.model_fields)
 
 
 class BundleError(ValueError):
-    """A bundle cannot be written or is rejected; the message names the file and the reason."""
+    """A bundle cannot be written or is rejected; the message names the file and the reason
+    (``bundle PATH: REASON``; ``path`` and ``reason`` hold the two parts when a file is named)."""
+
+    def __init__(self, message: str, *, path: Path | None = None, reason: str | None = None):
+        super().__init__(message)
+        self.path = path
+        self.reason = reason if reason is not None else message
+
+
+def _rejected(path: Path, reason: str) -> BundleError:
+    return BundleError(f"bundle {path}: {reason}", path=path, reason=reason)
 
 
 # --------------------------------------------------------------------------------------------
@@ -144,8 +152,9 @@ def missing_cells(run: Mapping[str, Any]) -> list[str]:
 
 
 def _row_problems(run: Mapping[str, Any]) -> list[str]:
-    """Duplicates, cells outside the matrix, a dataset name that is not the j-th, non-finite
-    values: everything about the rows but missing cells."""
+    """Duplicates, cells outside the matrix, a dataset name that is not the j-th, a unit that
+    is not the metric's: everything about the rows but missing cells (the values themselves
+    are the schema's, :mod:`uncle_bench.results.bundle_schema`)."""
     names = list(run["datasets"])
     expected = set(_expected_cells(run))
     seen: set[tuple[int, int, str]] = set()
@@ -164,109 +173,7 @@ def _row_problems(run: Mapping[str, Any]) -> list[str]:
                             f"the sequence is {names[j - 1]!r}")
         elif row["unit"] != UNITS[m]:
             problems.append(f"{label} has unit {row['unit']!r}, the metric's is {UNITS[m]!r}")
-        if not math.isfinite(row["value"]):
-            problems.append(f"{label} is not finite ({row['value']!r})")
     return problems
-
-
-# --------------------------------------------------------------------------------------------
-# Structure
-# --------------------------------------------------------------------------------------------
-
-
-def _type_name(value: Any) -> str:
-    return "null" if value is None else type(value).__name__
-
-
-def _expect(value: Any, types: type | tuple[type, ...], where: str) -> None:
-    types = types if isinstance(types, tuple) else (types,)
-    if isinstance(value, bool) and bool not in types:
-        raise ValueError(f"{where}: expected {'/'.join(t.__name__ for t in types)}, got a boolean")
-    if not isinstance(value, types):
-        raise ValueError(f"{where}: expected {'/'.join(t.__name__ for t in types)}, got "
-                         f"{_type_name(value)}")
-
-
-def _keys(obj: Any, keys: Sequence[str], where: str) -> None:
-    _expect(obj, dict, where)
-    missing = [k for k in keys if k not in obj]
-    extra = sorted(set(obj) - set(keys))
-    if missing:
-        raise ValueError(f"{where}: missing key {missing[0]!r}")
-    if extra:
-        raise ValueError(f"{where}: unknown key {extra[0]!r}")
-
-
-def _check_structure(payload: Any) -> None:
-    """Keys and types of every object (a bundle is read by other programs: no surprises)."""
-    _keys(payload, _TOP_KEYS, "bundle")
-    for key in ("harness_version", "protocol_version", "content_hash"):
-        _expect(payload[key], str, key)
-    plugin = payload["plugin"]
-    _keys(plugin, ("distribution", "version", "strategies"), "plugin")
-    _expect(plugin["distribution"], str, "plugin.distribution")
-    _expect(plugin["version"], str, "plugin.version")
-    _expect(plugin["strategies"], list, "plugin.strategies")
-    for i, s in enumerate(plugin["strategies"]):
-        _keys(s, ("name", "uses_dataset_identity"), f"plugin.strategies[{i}]")
-        _expect(s["name"], str, f"plugin.strategies[{i}].name")
-        _expect(s["uses_dataset_identity"], bool, f"plugin.strategies[{i}].uses_dataset_identity")
-    requested = payload["requested"]
-    _keys(requested, _REQUESTED_KEYS, "requested")
-    for key in ("models", "strategies", "sequences"):
-        _expect(requested[key], list, f"requested.{key}")
-        for v in requested[key]:
-            _expect(v, str, f"requested.{key}[]")
-    _expect(requested["seeds"], list, "requested.seeds")
-    for v in requested["seeds"]:
-        _expect(v, int, "requested.seeds[]")
-    _expect(requested["preset"], (str, type(None)), "requested.preset")
-    _expect(payload["runs"], list, "runs")
-    for i, run in enumerate(payload["runs"]):
-        where = f"runs[{i}]"
-        _keys(run, _RUN_KEYS, where)
-        for key in ("run_id", "model", "strategy", "sequence", "status", "config_hash",
-                    "harness_version", "protocol_version", "torch_version", "device"):
-            _expect(run[key], str, f"{where}.{key}")
-        _expect(run["datasets"], list, f"{where}.datasets")
-        for v in run["datasets"]:
-            _expect(v, str, f"{where}.datasets[]")
-        _expect(run["seed"], int, f"{where}.seed")
-        _expect(run["preset"], (str, type(None)), f"{where}.preset")
-        _expect(run["config"], dict, f"{where}.config")
-        _expect(run["num_threads"], (int, type(None)), f"{where}.num_threads")
-        _expect(run["data_fingerprints"], dict, f"{where}.data_fingerprints")
-        _expect(run["plugins"], list, f"{where}.plugins")
-        _expect(run["wall_time_s"], (int, float, type(None)), f"{where}.wall_time_s")
-        _expect(run["created_at"], (str, type(None)), f"{where}.created_at")
-        _expect(run["finished_at"], (str, type(None)), f"{where}.finished_at")
-        _expect(run["stages"], list, f"{where}.stages")
-        for r, st in enumerate(run["stages"]):
-            at = f"{where}.stages[{r}]"
-            _keys(st, _STAGE_KEYS, at)
-            for key in ("stage", "steps"):
-                _expect(st[key], int, f"{at}.{key}")
-            _expect(st["train_dataset"], (str, type(None)), f"{at}.train_dataset")
-            _expect(st["stage_key"], str, f"{at}.stage_key")
-            _expect(st["wall_time_s"], (int, float), f"{at}.wall_time_s")
-        _expect(run["losses"], list, f"{where}.losses")
-        for r, loss in enumerate(run["losses"]):
-            at = f"{where}.losses[{r}]"
-            _keys(loss, _LOSS_KEYS, at)
-            for key in ("stage", "step"):
-                _expect(loss[key], int, f"{at}.{key}")
-            _expect(loss["name"], str, f"{at}.name")
-            _expect(loss["value"], (int, float), f"{at}.value")
-        _expect(run["rows"], list, f"{where}.rows")
-        for r, row in enumerate(run["rows"]):
-            at = f"{where}.rows[{r}]"
-            _keys(row, _ROW_KEYS, at)
-            _expect(row["stage"], int, f"{at}.stage")
-            _expect(row["eval_index"], int, f"{at}.eval_index")
-            _expect(row["num_images"], int, f"{at}.num_images")
-            for key in ("eval_dataset", "metric", "unit"):
-                _expect(row[key], str, f"{at}.{key}")
-            _expect(row["value"], float, f"{at}.value")
 
 
 # --------------------------------------------------------------------------------------------
@@ -443,7 +350,8 @@ class Bundle:
         """``run`` shaped like a :meth:`ResultStore.runs` row (``id``, timestamps as aware
         datetimes, no lease), plus ``stages`` (as :meth:`ResultStore.stages` rows, without
         checkpoint), ``losses`` (as :meth:`ResultStore.loss_history` rows), ``bundle_file`` (the
-        file), ``submission`` (the plugin's distribution and version) and
+        file), ``bundle_hash`` (its content hash), ``submission`` (the plugin's distribution and
+        version) and
         ``uses_dataset_identity`` (the strategy's, as the plugin block records it: the site's
         track for a strategy not installed where the site is built)."""
         row = {k: v for k, v in run.items() if k not in ("rows", "run_id", "stages", "losses")}
@@ -452,9 +360,10 @@ class Bundle:
         row["losses"] = [{**loss, "run_id": run["run_id"]} for loss in run["losses"]]
         row["id"] = run["run_id"]
         for key in ("created_at", "finished_at"):
-            row[key] = _parse_time(run[key])
+            row[key] = dt.datetime.fromisoformat(run[key]) if run[key] is not None else None
         row["lease_owner"] = row["lease_heartbeat"] = None
         row["bundle_file"] = str(self.path) if self.path is not None else None
+        row["bundle_hash"] = self.content_hash
         row["submission"] = {"distribution": self.plugin["distribution"],
                              "version": self.plugin["version"]}
         row["uses_dataset_identity"] = any(
@@ -467,13 +376,6 @@ class Bundle:
         return [(self.long_rows(run), self.run_row(run)) for run in self.runs]
 
 
-def _parse_time(text: str | None) -> dt.datetime | None:
-    if text is None:
-        return None
-    t = dt.datetime.fromisoformat(text)
-    return t if t.tzinfo is not None else t.replace(tzinfo=dt.timezone.utc)
-
-
 def _format_time(t: Any) -> str | None:
     if t is None:
         return None
@@ -483,11 +385,10 @@ def _format_time(t: Any) -> str | None:
     return str(t)
 
 
-def _verify(payload: Any, harness_version: str, protocol_version: str) -> None:
-    """Every check of :func:`load_bundle` after the hash (raises ``ValueError``)."""
-    _check_structure(payload)
-    if payload["format"] != BUNDLE_FORMAT:
-        raise ValueError(f"format {payload['format']!r} is not {BUNDLE_FORMAT!r}")
+def _check_semantics(payload: Mapping[str, Any], harness_version: str,
+                     protocol_version: str) -> None:
+    """Every check of :func:`load_bundle` after the schema and the hash (raises
+    ``ValueError``): format version, versions, plugin, completeness."""
     if payload["format_version"] != BUNDLE_FORMAT_VERSION:
         raise ValueError(f"bundle format version {payload['format_version']!r}; this uncle-bench "
                          f"reads version {BUNDLE_FORMAT_VERSION}")
@@ -496,66 +397,87 @@ def _verify(payload: Any, harness_version: str, protocol_version: str) -> None:
     _check_complete(payload)
 
 
-def _no_constants(name: str) -> Any:
-    raise ValueError(f"{name} is not a JSON number (values must be finite)")
-
-
-def _no_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in pairs:
-        if key in out:
-            raise ValueError(f"key {key!r} appears twice in one object")
-        out[key] = value
-    return out
+def _read_json(path: Path) -> Any:
+    """The JSON value of the file at ``path``, after the size limit (from ``stat``, before
+    reading), the nesting depth of the text (before parsing) and the limits of the value
+    (:mod:`~uncle_bench.results.bundle_schema`)."""
+    try:
+        info = path.stat()
+    except FileNotFoundError:
+        raise _rejected(path, "no such file") from None
+    except OSError as exc:
+        raise _rejected(path, f"cannot be read ({exc})") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise _rejected(path, "cannot be read (not a regular file)")
+    try:
+        schema.check_size(info.st_size)
+        with path.open("rb") as handle:
+            data = handle.read(schema.MAX_BUNDLE_BYTES + 1)
+        schema.check_size(len(data))
+        text = data.decode("utf-8")
+        schema.check_text_nesting(text)
+    except schema.SchemaError as exc:
+        raise _rejected(path, f"rejected: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise _rejected(path, f"cannot be read ({exc})") from None
+    try:
+        payload = json.loads(text, object_pairs_hook=schema.json_object_pairs)
+    except ValueError as exc:
+        raise _rejected(path, f"not valid bundle JSON ({exc})") from None
+    try:
+        schema.check_json(payload)
+    except schema.SchemaError as exc:
+        raise _rejected(path, f"rejected: {exc}") from None
+    return payload
 
 
 def load_bundle(path: str | os.PathLike, *, harness_version: str | None = None,
                 protocol_version: str | None = None) -> Bundle:
-    """Read and verify the bundle at ``path``: strict JSON (no NaN, no duplicate key), the
-    format, the content hash, the structure, the harness and protocol versions (against this
-    harness's unless given), the plugin of every run, and completeness.
+    """Read and verify the bundle at ``path``: the limits and strict JSON (size, nesting,
+    string lengths, finite numbers, no duplicate key), the format, the schema (keys, types,
+    possible values: :mod:`~uncle_bench.results.bundle_schema`), the content hash, the harness
+    and protocol versions (against this harness's unless given), the plugin of every run, and
+    completeness.
 
     :raises BundleError: naming ``path`` and the first problem (a tampered file: "content hash
-        does not match"; an incomplete one: the missing runs and cells).
+        does not match"; a refused field: its JSON path, ``runs[0].rows[3].value: must be >= 0
+        (got -1.0)``; an incomplete one: the missing runs and cells).
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise BundleError(f"bundle {path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise BundleError(f"bundle {path}: cannot be read ({exc})") from None
-    try:
-        payload = json.loads(text, parse_constant=_no_constants,
-                             object_pairs_hook=_no_duplicate_keys)
-    except ValueError as exc:
-        raise BundleError(f"bundle {path}: not valid bundle JSON ({exc})") from None
+    payload = _read_json(path)
     if not isinstance(payload, dict) or payload.get("format") != BUNDLE_FORMAT:
-        raise BundleError(f"bundle {path}: not an uncle-bench bundle (no \"format\": "
-                          f"\"{BUNDLE_FORMAT}\")")
-    stored = payload.get("content_hash")
+        raise _rejected(path, f"not an uncle-bench bundle (no \"format\": \"{BUNDLE_FORMAT}\")")
+    try:
+        schema.check_bundle(payload)
+    except schema.SchemaError as exc:
+        raise _rejected(path, f"rejected: {exc}") from None
+    stored = payload["content_hash"]
     actual = content_hash(payload)
     if stored != actual:
-        raise BundleError(f"bundle {path}: content hash does not match (stored {stored}, "
-                          f"computed {actual}): the file was changed after it was written")
+        raise _rejected(path, f"content hash does not match (stored {stored}, computed "
+                        f"{actual}): the file was changed after it was written")
     try:
-        _verify(payload, harness_version or uncle_bench.__version__,
-                protocol_version or PROTOCOL_VERSION)
+        _check_semantics(payload, harness_version or uncle_bench.__version__,
+                         protocol_version or PROTOCOL_VERSION)
     except ValueError as exc:
-        raise BundleError(f"bundle {path}: rejected: {exc}") from None
+        raise _rejected(path, f"rejected: {exc}") from None
     return Bundle(path, payload)
 
 
-def load_bundles(directory: str | os.PathLike) -> list[tuple[list[dict[str, Any]], dict[str, Any]]]:
-    """Every bundle under ``directory`` (``*.json``, recursively, in path order; or one bundle
-    file), verified by :func:`load_bundle`: one ``(rows, run)`` per run, ``rows`` shaped like
-    ``ResultStore.long_rows(run_id)`` and ``run`` like a ``ResultStore.runs()`` row (plus
-    ``stages``, ``losses``, ``bundle_file``, ``submission`` and ``uses_dataset_identity``:
-    :meth:`Bundle.run_row`). An
-    empty folder gives ``[]``.
+Pairs = list[tuple[list[dict[str, Any]], dict[str, Any]]]
 
-    :raises BundleError: a missing path, a rejected bundle (naming it), or a run id that two
-        bundles share.
+
+def scan_bundles(directory: str | os.PathLike) -> tuple[Pairs, list[tuple[Path, str]]]:
+    """Every bundle under ``directory`` (``*.json``, recursively, in path order; or one bundle
+    file), each verified by :func:`load_bundle`: ``(pairs, rejected)``. ``pairs`` holds one
+    ``(rows, run)`` per run of the bundles that passed, ``rows`` shaped like
+    ``ResultStore.long_rows(run_id)`` and ``run`` like a ``ResultStore.runs()`` row (plus
+    ``stages``, ``losses``, ``bundle_file``, ``bundle_hash``, ``submission`` and
+    ``uses_dataset_identity``: :meth:`Bundle.run_row`); ``rejected`` one ``(path, reason)`` per bundle left out: refused by
+    :func:`load_bundle`, sharing a run id with an earlier bundle, or failing to be checked at
+    all. An empty folder gives ``([], [])``.
+
+    :raises BundleError: ``directory`` does not exist.
     """
     root = Path(directory)
     if root.is_file():
@@ -564,15 +486,38 @@ def load_bundles(directory: str | os.PathLike) -> list[tuple[list[dict[str, Any]
         files = sorted(root.rglob("*.json"))
     else:
         raise BundleError(f"bundles folder {root}: does not exist")
-    out: list[tuple[list[dict[str, Any]], dict[str, Any]]] = []
+    out: Pairs = []
+    rejected: list[tuple[Path, str]] = []
     seen: dict[str, Path] = {}
     for path in files:
-        for rows, run in load_bundle(path).pairs():
-            if run["id"] in seen:
-                raise BundleError(f"bundle {path}: run {run['id']} is also in {seen[run['id']]}")
-            seen[run["id"]] = path
-            out.append((rows, run))
-    return out
+        try:
+            pairs = load_bundle(path).pairs()
+        except BundleError as exc:
+            rejected.append((path, exc.reason))
+            continue
+        except Exception as exc:  # noqa: BLE001 - one file must not stop the others
+            text = " ".join(str(exc).split())
+            rejected.append((path, f"could not be checked ({type(exc).__name__}: {text})"))
+            continue
+        shared = next((run["id"] for _, run in pairs if run["id"] in seen), None)
+        if shared is not None:
+            rejected.append((path, f"run {shared} is also in {seen[shared]}"))
+            continue
+        seen.update((run["id"], path) for _, run in pairs)
+        out += pairs
+    return out, rejected
+
+
+def load_bundles(directory: str | os.PathLike) -> Pairs:
+    """The ``pairs`` of :func:`scan_bundles`, when no bundle was left out.
+
+    :raises BundleError: a missing path, or the first bundle left out (naming it: rejected, or
+        a run id that two bundles share).
+    """
+    pairs, rejected = scan_bundles(directory)
+    if rejected:
+        raise _rejected(*rejected[0])
+    return pairs
 
 
 # --------------------------------------------------------------------------------------------
@@ -652,7 +597,8 @@ def make_bundle(*, plugin: Mapping[str, Any], requested: Mapping[str, Any],
     :param requested: ``{"models", "strategies", "sequences", "seeds", "preset"}``.
     :param runs: entries as :func:`bundle_runs` makes them.
     :param harness_version: default this uncle-bench's; ``protocol_version`` this protocol's.
-    :raises BundleError: what :func:`load_bundle` would reject, or a value that is not finite.
+    :raises BundleError: what :func:`load_bundle` would reject (the schema's limits and values
+        included, naming the field), e.g. a value that is not finite.
     """
     payload: dict[str, Any] = {
         "format": BUNDLE_FORMAT,
@@ -666,9 +612,12 @@ def make_bundle(*, plugin: Mapping[str, Any], requested: Mapping[str, Any],
         "runs": [dict(r) for r in runs],
     }
     try:
+        schema.check_json(payload)
         payload = json.loads(canonical_json(payload))  # plain JSON types from here on
         payload["content_hash"] = content_hash(payload)
-        _verify(payload, payload["harness_version"], payload["protocol_version"])
+        schema.check_bundle(payload)
+        schema.check_size(len(_file_bytes(payload)))
+        _check_semantics(payload, payload["harness_version"], payload["protocol_version"])
     except ValueError as exc:
         raise BundleError(f"bundle not made: {exc}") from None
     return Bundle(None, payload)
@@ -678,11 +627,14 @@ def save_bundle(bundle: Bundle, path: str | os.PathLike) -> Bundle:
     """Write ``bundle`` to ``path`` atomically (sorted keys, one-space indent, UTF-8); sets and
     returns ``bundle`` with its ``path``."""
     path = Path(path)
-    text = json.dumps(bundle.payload, sort_keys=True, indent=1, ensure_ascii=False,
-                      allow_nan=False)
-    atomic_write_bytes((text + "\n").encode("utf-8"), path)
+    atomic_write_bytes(_file_bytes(bundle.payload), path)
     bundle.path = path
     return bundle
+
+
+def _file_bytes(payload: Mapping[str, Any]) -> bytes:
+    text = json.dumps(payload, sort_keys=True, indent=1, ensure_ascii=False, allow_nan=False)
+    return (text + "\n").encode("utf-8")
 
 
 def write_bundle(path: str | os.PathLike, *, plugin: Mapping[str, Any],

@@ -68,9 +68,13 @@ def _shown(url: str) -> str:
 
 
 def collect_runs(db: str | None = None, bundles: str | Path | None = None, *,
-                 registry: Registries | None = None) -> tuple[list[SiteRun], list[str], list[str]]:
+                 registry: Registries | None = None,
+                 rejected: list[tuple[Path, str]] | None = None,
+                 ) -> tuple[list[SiteRun], list[str], list[str]]:
     """``(runs, sources, notes)`` from the database ``db`` (SQLAlchemy URL or SQLite path; it must
-    exist) and/or the bundle folder ``bundles``; a run in both is shown once (the database's)."""
+    exist) and/or the bundle folder ``bundles``; a run in both is shown once (the database's).
+    With ``rejected`` (a list), a refused bundle is left out and appended to it as ``(path,
+    reason)`` instead of raising (:func:`~.data.runs_from_bundles`)."""
     from uncle_bench.results.store import ResultStore, normalize_url
 
     groups, sources = [], []
@@ -85,7 +89,7 @@ def collect_runs(db: str | None = None, bundles: str | Path | None = None, *,
             store.close()
         sources.append(_shown(db))
     if bundles is not None:
-        groups.append(runs_from_bundles(bundles, registry))
+        groups.append(runs_from_bundles(bundles, registry, rejected=rejected))
         sources.append(f"bundles in {Path(bundles).name}")
     runs, notes = merge_runs(*groups)
     return runs, sources, notes
@@ -94,12 +98,18 @@ def collect_runs(db: str | None = None, bundles: str | Path | None = None, *,
 def build_leaderboard(out: str | Path, *, db: str | None = None,
                       bundles: str | Path | None = None, registry: Registries | None = None,
                       depth_maps: DepthMapOptions | None = None,
-                      tables: str = "site") -> SiteSummary:
-    """:func:`collect_runs` then :func:`build_site`: what ``uncle-bench leaderboard build`` does."""
+                      tables: str = "site", skip_rejected: bool = False) -> SiteSummary:
+    """:func:`collect_runs` then :func:`build_site`: what ``uncle-bench leaderboard build`` does.
+    With ``skip_rejected``, a bundle that is refused does not stop the build: it is left out, the
+    rest is built, and ``summary.skipped`` names it (``bundle PATH: REASON``); without, it raises
+    :class:`LeaderboardError` naming it."""
     if registry is None:
         from uncle_bench.core.loader import get_registry
 
         registry = get_registry()
-    runs, sources, notes = collect_runs(db, bundles, registry=registry)
-    return build_site(out, runs, registry=registry, depth_maps=depth_maps, sources=sources,
-                      notes=notes, tables=tables)
+    rejected: list[tuple[Path, str]] | None = [] if skip_rejected else None
+    runs, sources, notes = collect_runs(db, bundles, registry=registry, rejected=rejected)
+    summary = build_site(out, runs, registry=registry, depth_maps=depth_maps, sources=sources,
+                         notes=notes, tables=tables)
+    summary.skipped = [f"bundle {path}: {reason}" for path, reason in rejected or []]
+    return summary

@@ -16,7 +16,6 @@ Templates are ``uncle_bench_leaderboard.resource("templates", "site", ...)``, as
 
 from __future__ import annotations
 
-import json
 import math
 import shutil
 from dataclasses import dataclass, field
@@ -35,6 +34,7 @@ from uncle_bench.reporting.site.data import (
     TRACKS,
     LeaderboardError,
     SiteRun,
+    config_text,
     page_name,
 )
 from uncle_bench.reporting.site.ranking import (
@@ -69,6 +69,8 @@ class SiteSummary:
     pages: list[Path] = field(default_factory=list)
     runs: int = 0
     notes: list[str] = field(default_factory=list)
+    #: ``bundle PATH: REASON`` per bundle left out (``build_leaderboard(skip_rejected=True)``)
+    skipped: list[str] = field(default_factory=list)
 
 
 def _environment() -> jinja2.Environment:
@@ -291,8 +293,7 @@ def _run_page(env, run: SiteRun, out: Path, depth: DepthMapOptions | None,
         run=run, facts=_provenance(run, sequence_href), sequence_href=sequence_href,
         plugins=list(run.run.get("plugins") or []),
         fingerprints=dict(run.run.get("data_fingerprints") or {}),
-        config_json=json.dumps(run.run.get("config") or {}, indent=2, sort_keys=True,
-                               default=str),
+        config_json=config_text(run.run.get("config")),
         stages=stages, summary=_summary_table(run), heatmaps=heatmaps,
         progression=progression, loss_svg=loss_svg, saturation_svg=saturation_svg,
         csv=f"{name}.csv", losses_csv=losses_csv, depth_maps=depth_maps,

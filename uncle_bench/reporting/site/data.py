@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import importlib
 import json
 import math
 import re
@@ -23,6 +24,7 @@ from typing import Any, Iterable, Mapping
 from uncle_bench.core.registry import PluginError, Registries
 from uncle_bench.evaluation.specs import METRICS
 from uncle_bench.reporting.tables import missing_cells
+from uncle_bench.results.bundle_schema import MAX_DEPTH, json_depth
 from uncle_bench.results.matrix import datasets_of, result_matrix
 
 __all__ = [
@@ -36,6 +38,7 @@ __all__ = [
     "runs_from_store",
     "runs_from_bundles",
     "merge_runs",
+    "config_text",
     "page_name",
 ]
 
@@ -183,24 +186,35 @@ def runs_from_store(store: Any, registry: Registries | None = None) -> list[Site
     return out
 
 
-def runs_from_bundles(folder: str | Path, registry: Registries | None = None) -> list[SiteRun]:
+def runs_from_bundles(folder: str | Path, registry: Registries | None = None, *,
+                      rejected: list[tuple[Path, str]] | None = None) -> list[SiteRun]:
     """The runs of every JSON bundle in ``folder``, read with
     ``uncle_bench.results.bundle.load_bundles(folder) -> [(rows, run), ...]`` (the dict shapes of
-    ``store.long_rows()`` / ``store.runs()``; a run may also carry ``stages`` and ``losses``)."""
+    ``store.long_rows()`` / ``store.runs()``; a run may also carry ``stages`` and ``losses``).
+
+    :param rejected: a list: a bundle that is refused is left out and appended to it as
+        ``(path, reason)`` (``uncle_bench.results.bundle.scan_bundles``) instead of raising.
+    :raises LeaderboardError: ``folder`` does not exist; without ``rejected``, a bundle is
+        refused (naming it).
+    """
     path = Path(folder)
     if not path.exists():
         raise LeaderboardError(f"--bundles {folder}: does not exist")
+    name = "load_bundles" if rejected is None else "scan_bundles"
     try:
-        from uncle_bench.results.bundle import load_bundles
-    except ImportError:
+        read = getattr(importlib.import_module("uncle_bench.results.bundle"), name)
+    except (ImportError, AttributeError):
         raise LeaderboardError(
             f"--bundles {folder}: this uncle-bench cannot read bundles "
-            "(uncle_bench.results.bundle.load_bundles is missing)"
+            f"(uncle_bench.results.bundle.{name} is missing)"
         ) from None
     try:
-        pairs = load_bundles(path)
+        pairs = read(path)
     except ValueError as exc:  # BundleError: a rejected bundle, named in the message
         raise LeaderboardError(f"--bundles {folder}: {exc}") from None
+    if rejected is not None:
+        pairs, refused = pairs
+        rejected.extend(refused)
     out = []
     for rows, run in pairs:
         run = dict(run)
@@ -212,6 +226,14 @@ def runs_from_bundles(folder: str | Path, registry: Registries | None = None) ->
         out.append(SiteRun(run=run, rows=rows, stages=stages, losses=losses, source=source,
                            track=track_of(run, registry)))
     return out
+
+
+def config_text(config: Any) -> str:
+    """A run's configuration as indented JSON for its page; a value nested deeper than the
+    bundle schema allows (``MAX_DEPTH``) is not rendered (the JSON encoder recurses)."""
+    if json_depth(config) > MAX_DEPTH:
+        return f"(not shown: nested deeper than {MAX_DEPTH} levels)"
+    return json.dumps(config or {}, indent=2, sort_keys=True, default=str)
 
 
 def merge_runs(*groups: Iterable[SiteRun]) -> tuple[list[SiteRun], list[str]]:
