@@ -149,3 +149,76 @@ def first_row(key: str, value: Any) -> Callable[[dict[str, Any]], None]:
     def edit(payload: dict[str, Any]) -> None:
         payload["runs"][0]["rows"][0][key] = value
     return edit
+
+
+def only_strategy(name: str) -> Callable[[dict[str, Any]], None]:
+    """Only the run of strategy ``name`` kept (requested and the plugin block say so too): a
+    valid one-run bundle."""
+    def edit(payload: dict[str, Any]) -> None:
+        payload["runs"] = [r for r in payload["runs"] if r["strategy"] == name]
+        payload["requested"]["strategies"] = [name]
+        payload["plugin"]["strategies"] = [s for s in payload["plugin"]["strategies"]
+                                           if s["name"] == name]
+    return edit
+
+
+_REQUESTED = {"model": "models", "strategy": "strategies", "sequence": "sequences",
+              "seed": "seeds"}
+
+
+def relabel(key: str, value: Any) -> Callable[[dict[str, Any]], None]:
+    """Every run's ``key`` label (model, strategy, sequence or seed) set to ``value``, and
+    ``requested`` (for a strategy also the plugin block and the run's plugins record) with it,
+    so that only the label against the config can tell; the config is left as it was."""
+    def edit(payload: dict[str, Any]) -> None:
+        for run in payload["runs"]:
+            old = run[key]
+            run[key] = value
+            for record in run["plugins"]:
+                if key in ("model", "strategy") and record["name"] == old:
+                    record["name"] = value
+        payload["requested"][_REQUESTED[key]] = [value]
+        if key == "strategy":
+            for s in payload["plugin"]["strategies"]:
+                s["name"] = value
+    return edit
+
+
+def set_config(dotted: str, value: Any) -> Callable[[dict[str, Any]], None]:
+    """Every run's config field ``dotted`` (``"model.checkpoint"``) set to ``value``."""
+    def edit(payload: dict[str, Any]) -> None:
+        for run in payload["runs"]:
+            *parents, last = dotted.split(".")
+            node = run["config"]
+            for part in parents:
+                node = node.setdefault(part, {})
+            node[last] = value
+    return edit
+
+
+def as_preset(preset: str) -> Callable[[dict[str, Any]], None]:
+    """Every run's config replaced by the config ``preset`` builds for its cell, the preset
+    labels with it (a consistent bundle whose values are still the smoke run's)."""
+    def edit(payload: dict[str, Any]) -> None:
+        from uncle_bench.engine.config import build_config
+
+        payload["requested"]["preset"] = preset
+        for run in payload["runs"]:
+            cell = {"model": {"name": run["model"]}, "strategy": run["config"]["strategy"],
+                    "sequence": run["sequence"], "seed": run["seed"]}
+            run["config"] = build_config(preset=preset, overrides=cell).model_dump(mode="json")
+            run["preset"] = preset
+    return edit
+
+
+def claimed_by(distribution: str, version: str) -> Callable[[dict[str, Any]], None]:
+    """The bundle's plugin (and each run's record of its strategy) set to ``distribution``
+    ``version``: another plugin's cells claimed as this one's."""
+    def edit(payload: dict[str, Any]) -> None:
+        payload["plugin"]["distribution"] = distribution
+        payload["plugin"]["version"] = version
+        for run in payload["runs"]:
+            for record in run["plugins"]:
+                if record["kind"] == "strategies":
+                    record.update(distribution=distribution, version=version)
+    return edit

@@ -1,10 +1,10 @@
 """``uncle-bench submit`` (validate a plugin, run it, write a leaderboard bundle, rebuild the site)
-and ``verify`` (check a bundle, and with ``--rerun`` reproduce its smoke cells exactly).
+and ``verify`` (check a bundle, and with ``--rerun`` reproduce its runs exactly).
 
 The Python functions behind the commands are :func:`resolve_plugin`, :func:`validate_plugin`,
-:func:`run_cells`, :func:`submit` and :func:`verify_bundle`; the bundle format is
-:mod:`uncle_bench.results.bundle`. ``verify_cmd`` is registered as ``uncle-bench verify-bundle``
-and is meant to be ``uncle-bench leaderboard verify`` too.
+:func:`run_cells`, :func:`submit` and :func:`uncle_bench.engine.verify.verify_bundle`; the bundle
+format is :mod:`uncle_bench.results.bundle`. ``verify_cmd`` is registered as ``uncle-bench
+verify-bundle`` and as ``uncle-bench leaderboard verify``.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from typing import Any, Callable, Iterator, List, Mapping, Optional, Sequence
 import typer
 
 from uncle_bench.cli.common import fail
-from uncle_bench.core.registry import PluginError, PluginSource, Registries, did_you_mean
+from uncle_bench.core.registry import PluginError, Registries, did_you_mean
 
 __all__ = [
     "DEFAULT_MODELS",
@@ -35,7 +35,6 @@ __all__ = [
     "validate_plugin",
     "run_cells",
     "submit",
-    "verify_bundle",
     "submit_cmd",
     "verify_cmd",
 ]
@@ -46,8 +45,6 @@ DEFAULT_PRESET = "smoke"
 DEFAULT_SEEDS = (0,)
 DEFAULT_OUT = "submissions"
 DEFAULT_SITE = "uncle-bench-site"
-#: the preset whose cells ``verify --rerun`` reproduces
-RERUN_PRESET = "smoke"
 
 
 class ValidationFailed(ValueError):
@@ -407,119 +404,6 @@ def submit(plugin_name: str, *, models: Sequence[str] = DEFAULT_MODELS,
 
 
 # --------------------------------------------------------------------------------------------
-# verify
-# --------------------------------------------------------------------------------------------
-
-
-def _plugin_sources(registry: Registries, distribution: str) -> list[PluginSource]:
-    return [s for s in registry.plugins if _normalize(s.distribution) == _normalize(distribution)]
-
-
-def _rerun_one(run: Mapping[str, Any], registry: Registries, tmp_path: Path) -> list[str]:
-    """Run ``run``'s stored config again (same seed and threads); the differences, one line each
-    (the data, the config identity, then every cell whose value is not exactly the bundle's)."""
-    from uncle_bench.engine.config import RunConfig, stable_hash
-    from uncle_bench.engine.runner import RunHooks, run_sequence
-    from uncle_bench.results.bundle import cell_label
-    from uncle_bench.results.store import ResultStore
-
-    config = RunConfig.model_validate(run["config"])
-    if run["num_threads"] and not config.num_threads:
-        config = config.model_copy(update={"num_threads": run["num_threads"]})
-    problems: list[str] = []
-    if config.hash() != run["config_hash"]:
-        problems.append(f"its config does not hash to its config_hash {run['config_hash'][:12]} "
-                        "under this uncle-bench (another harness version, or an edited config)")
-
-    class _Fingerprints(RunHooks):
-        def after_setup(self, state) -> None:
-            for adapter in state.adapters:
-                theirs = run["data_fingerprints"].get(adapter.name)
-                ours = stable_hash(adapter.fingerprint())
-                if theirs != ours:
-                    problems.append(f"dataset {adapter.name}: data fingerprint {ours[:12]} here, "
-                                    f"{str(theirs)[:12]} in the bundle (not the same data)")
-
-    db = str(tmp_path / "rerun.sqlite")
-    with _keep_threads():
-        result = run_sequence(config, db_url=db, workdir=tmp_path / "work", registry=registry,
-                              hooks=_Fingerprints())
-    store = ResultStore(db)
-    try:
-        rows = store.long_rows(result.run_id)
-    finally:
-        store.close()
-    names = list(run["datasets"])
-    keys = {st["stage"]: st["stage_key"] for st in run["stages"] if st["stage"] >= 1}
-    for k, key in enumerate(result.stage_keys, start=1):
-        if keys.get(k) != key:
-            problems.append(f"stage {k}: stage key {key[:12]} here, {str(keys.get(k))[:12]} in "
-                            "the bundle (the stage's config, seed or data differ)")
-    ours = {(r["stage"], r["eval_index"], r["metric"]): r["value"] for r in rows}
-    theirs = {(r["stage"], r["eval_index"], r["metric"]): r["value"] for r in run["rows"]}
-    for cell in sorted(set(ours) | set(theirs)):
-        k, j, m = cell
-        a, b = theirs.get(cell), ours.get(cell)
-        if a is None or b is None or float(a) != float(b):
-            label = cell_label(k, j, names[j - 1] if j - 1 < len(names) else "?", m)
-            problems.append(f"{label}: bundle {a!r}, rerun {b!r}")
-    return problems
-
-
-def verify_bundle(path: str | Path, *, rerun: bool = False, registry: Registries | None = None,
-                  echo: Callable[[str], None] = lambda _m: None) -> list[str]:
-    """Verify the bundle at ``path`` (:func:`~uncle_bench.results.bundle.load_bundle`: hash,
-    completeness, harness and protocol versions); with ``rerun``, run every ``smoke`` run again
-    with its stored config, seed and thread count and compare every value exactly.
-
-    :return: the differences (empty: verified), one line each, naming the run and the cell.
-    :raises BundleError: the bundle is rejected; :class:`PluginError`: its plugin is not
-        installed (``rerun`` only).
-    """
-    from uncle_bench.core.loader import get_registry
-    from uncle_bench.results.bundle import load_bundle
-
-    bundle = load_bundle(path)
-    cells = sum(len(r["rows"]) for r in bundle.runs)
-    echo(f"bundle {path}: hash, completeness and versions OK ({bundle.plugin['distribution']} "
-         f"{bundle.plugin['version']}, {len(bundle.runs)} run(s), {cells} values, harness "
-         f"{bundle.harness_version}, protocol {bundle.protocol_version})")
-    if not rerun:
-        return []
-    registry = registry or get_registry()
-    distribution, version = bundle.plugin["distribution"], bundle.plugin["version"]
-    sources = _plugin_sources(registry, distribution)
-    if not sources:
-        raise PluginError(f"bundle {path}: its plugin {distribution} is not installed here "
-                          f"(pip install {distribution}=={version}, then rerun)")
-    if sources[0].version != version:
-        echo(f"note: {distribution} {sources[0].version} is installed, the bundle was made with "
-             f"{version}")
-    import uncle_bench
-
-    if bundle.harness_version != uncle_bench.__version__:
-        echo(f"note: this is uncle-bench {uncle_bench.__version__}, the bundle was made with "
-             f"{bundle.harness_version}")
-    differences: list[str] = []
-    todo = [r for r in bundle.runs if r["preset"] == RERUN_PRESET]
-    skipped = len(bundle.runs) - len(todo)
-    if skipped:
-        echo(f"note: {skipped} run(s) are not on the {RERUN_PRESET} preset and are not rerun")
-    with tempfile.TemporaryDirectory(prefix="uncle-bench-verify-") as tmp:
-        for i, run in enumerate(todo, start=1):
-            name = (f"{run['model']} / {run['strategy']} / {run['sequence']} / seed "
-                    f"{run['seed']}")
-            echo(f"rerun {i}/{len(todo)}: {name} ({run['num_threads']} thread(s))")
-            where = Path(tmp) / f"run-{i}"
-            where.mkdir()
-            differences += [f"run {run['run_id']} ({name}): {p}"
-                            for p in _rerun_one(run, registry, where)]
-    if not todo:
-        echo(f"note: the bundle has no {RERUN_PRESET} run; nothing was rerun")
-    return differences
-
-
-# --------------------------------------------------------------------------------------------
 # Commands
 # --------------------------------------------------------------------------------------------
 
@@ -590,21 +474,32 @@ def submit_cmd(
 
 def verify_cmd(
     bundle: Path = typer.Argument(..., help="the bundle (.json) to verify"),
-    rerun: bool = typer.Option(False, "--rerun", help="also run its smoke cells again and "
-                               "compare every value exactly"),
+    rerun: bool = typer.Option(False, "--rerun", help="also run its runs again from their "
+                               "configs (smoke, quick or custom presets, on the CPU) and compare "
+                               "every value exactly"),
+    cells: Optional[int] = typer.Option(None, "--cells", min=1, help="with --rerun: only the "
+                                        "first K runs"),
+    sample: Optional[int] = typer.Option(None, "--sample", min=1, help="with --rerun: K runs "
+                                         "chosen by --sample-seed"),
+    sample_seed: int = typer.Option(0, "--sample-seed", help="the seed of --sample (the same "
+                                    "seed picks the same runs)"),
 ) -> None:
-    """Verify a leaderboard bundle: content hash, complete matrix, harness and protocol version;
-    with --rerun, reproduce its smoke cells and compare them exactly. Exit 2 on any failure."""
+    """Verify a leaderboard bundle: content hash, complete matrix, harness and protocol version,
+    every label against its run's config, no copied runs; with --rerun, run its runs again and
+    compare every value exactly. Exit 2 on any failure, and when --rerun reran nothing."""
     from uncle_bench.cli.run_cmd import RUN_ERRORS
+    from uncle_bench.engine.verify import verify_bundle
 
+    if (cells is not None or sample is not None) and not rerun:
+        fail("--cells and --sample choose the runs of --rerun; add --rerun")
     try:
-        differences = verify_bundle(bundle, rerun=rerun, echo=typer.echo)
+        result = verify_bundle(bundle, rerun=rerun, cells=cells, sample=sample,
+                               sample_seed=sample_seed, echo=typer.echo)
     except RUN_ERRORS as exc:
         fail(str(exc))
-    if differences:
-        typer.echo(f"error: bundle {bundle}: the rerun differs in {len(differences)} place(s):",
-                   err=True)
-        for line in differences:
+    if not result.ok:
+        typer.echo(f"error: {result.verdict()}" + (":" if result.differences else ""), err=True)
+        for line in result.differences:
             typer.echo(f"  {line}", err=True)
         raise typer.Exit(2)
-    typer.echo(f"OK: {bundle}" + (" (reproduced exactly)" if rerun else ""))
+    typer.echo(result.verdict())

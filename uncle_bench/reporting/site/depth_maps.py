@@ -1,6 +1,7 @@
 """Predicted depth maps per stage (the paper's Figure 3), for ``leaderboard build --depth-maps``.
 
-For one run: the model is rebuilt from the stored configuration, the untrained model exactly as
+For one run: the model is rebuilt from the stored configuration (a bundle's with its locations
+taken out: no dataset root, nothing read that it names), the untrained model exactly as
 the runner initialised it (seed ``derive_seed(seed, "model-init")``), then each stage's
 checkpoint from the workdir (:func:`uncle_bench.core.checkpoint.read_model_file`); each runs on
 the first ``samples`` evaluation frames of every dataset of the sequence. PNGs (``cv2.imwrite``):
@@ -27,6 +28,7 @@ from uncle_bench.core.seeding import derive_seed
 from uncle_bench.engine.build import build_adapters, build_model
 from uncle_bench.engine.config import RunConfig
 from uncle_bench.engine.predict import predict_arrays
+from uncle_bench.engine.sanitize import safe_config
 from uncle_bench.reporting.site.data import SiteRun
 
 __all__ = ["DepthFrame", "DepthMaps", "render_depth_maps"]
@@ -108,6 +110,21 @@ def _stage_models(run: SiteRun, config: RunConfig, registry: Registries, setting
         yield k, f"after stage {k} ({name})", model
 
 
+def _config(run: SiteRun, notes: list[str]) -> RunConfig | None:
+    """The config to rebuild ``run`` from: a database's as it is (the builder's own runs); a
+    bundle's made safe (:func:`~uncle_bench.engine.sanitize.safe_config`: its dataset roots
+    dropped), or ``None`` (a note says why) when it names a file to read."""
+    stored = run.run.get("config") or {}
+    if run.source == "database":
+        return RunConfig.model_validate(stored)
+    safe = safe_config(stored)
+    if safe.refused:
+        notes.append("not rendered: " + "; ".join(safe.refused))
+        return None
+    notes.extend(safe.notes)
+    return safe.config
+
+
 def render_depth_maps(run: SiteRun, *, workdir: str | Path, out_dir: str | Path,
                       registry: Registries, samples: int = 2,
                       link_prefix: str = "") -> DepthMaps:
@@ -116,7 +133,9 @@ def render_depth_maps(run: SiteRun, *, workdir: str | Path, out_dir: str | Path,
     result = DepthMaps()
     out_dir, workdir = Path(out_dir), Path(workdir)
     try:
-        config = RunConfig.model_validate(run.run.get("config") or {})
+        config = _config(run, result.notes)
+        if config is None:
+            return result
         adapters = build_adapters(config, registry)
     except (PluginError, OptionsError, ValueError) as exc:
         result.notes.append(f"cannot rebuild the run's datasets: {str(exc).splitlines()[0]}")
