@@ -28,26 +28,39 @@ PAPER_FORMATS = ("latex", "md", "csv", "html")
 def _read(db: str, run_id: str | None) -> tuple[list, list]:
     """``(rows, runs)`` of the database (of one run with ``run_id``); exits with a message when
     the database, the run or any run is missing."""
-    from uncle_bench.results.store import ResultStore, normalize_url
+    from uncle_bench.results.store import (
+        ResultStore,
+        StoreError,
+        normalize_url,
+        shown_status,
+        shown_url,
+    )
 
-    url = normalize_url(db)
+    url, shown = normalize_url(db), shown_url(db)
     if url.startswith("sqlite:///") and not Path(url[len("sqlite:///"):]).exists():
-        fail(f"results database {db} does not exist")
-    store = ResultStore(db)
+        fail(f"results database {shown} does not exist")
+    try:  # it only reads: a read-only file or folder is fine
+        store = ResultStore(db, read_only=True)
+    except StoreError as exc:
+        fail(str(exc))
     try:
         runs = store.runs()
         if run_id is not None:
             runs = [r for r in runs if r["id"] == run_id]
             if not runs:
-                fail(f"run {run_id} not found in {db}")
+                fail(f"run {run_id} not found in {shown}")
         if not runs:
-            fail(f"no runs in {db}", code=1)
-        runs = [{**r, "run_id": r["id"]} for r in runs]
+            fail(f"no runs in {shown}", code=1)
+        # "orphaned": running, but no live process holds its lease (its process is gone)
+        runs = [{**r, "run_id": r["id"], "status": shown_status(r)} for r in runs]
         for run in runs:  # the loss history, for --table losses
             run["losses"] = store.loss_history(run["id"])
         for run in runs:  # the validation rows (eval.validation), for --table selection
             run["val_rows"] = store.long_rows(run["id"], split="val")
-        return store.long_rows(run_id), runs
+        status = {r["id"]: r["status"] for r in runs}
+        rows = [{**row, "status": status.get(row["run_id"], row["status"])}
+                for row in store.long_rows(run_id)]
+        return rows, runs
     finally:
         store.close()
 
@@ -170,7 +183,10 @@ def report(
         fail(f"unknown --table {table!r}; expected {', '.join(TABLES)}")
     if table != "paper" and fmt in ("latex", "md", "html"):
         fail(f"--format {fmt} is a paper-table format; use --table paper (or leave --table out)")
+    from uncle_bench.results.store import shown_url
+
     rows, runs = _read(db, run_id)
+    db = shown_url(db)  # messages below name the database without its password
     if sequences:
         wanted = set(sequences)
         runs = [r for r in runs if r["sequence"] in wanted]

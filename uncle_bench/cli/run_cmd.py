@@ -12,6 +12,7 @@ from uncle_bench.cli.common import DEFAULT_DB, DEFAULT_WORKDIR, fail
 from uncle_bench.core.registry import PluginError
 from uncle_bench.engine.config import ConfigError, build_config
 from uncle_bench.engine.interrupts import RunInterrupted
+from uncle_bench.results.store import shown_url
 
 __all__ = ["run", "run_overrides"]
 
@@ -59,7 +60,7 @@ def _print_result(result, db: str) -> None:
         typer.echo(format_matrix(result.matrices[metric], result.datasets, metric))
         typer.echo("")
     typer.echo(format_summary(result.summary))
-    typer.echo(f"\nrun {result.run_id} written to {db} in {result.wall_time_s:.1f} s")
+    typer.echo(f"\nrun {result.run_id} written to {shown_url(db)} in {result.wall_time_s:.1f} s")
     from uncle_bench.evaluation.stage_check import stage_warnings
 
     for line in stage_warnings(result.matrices["mae"], result.datasets):
@@ -87,6 +88,8 @@ def run(
     ),
 ) -> None:
     """Train a model through a sequence and evaluate after every stage."""
+    from sqlalchemy.exc import DBAPIError
+
     from uncle_bench.engine.runner import RESUME_MODES, resume_run, run_sequence
 
     overrides = run_overrides(model, strategy, sequence, seed, device)
@@ -106,6 +109,9 @@ def run(
         _interrupted(exc, db, workdir)
     except RUN_ERRORS as exc:
         fail(str(exc))
+    except DBAPIError as exc:  # the database failed before the run started (or after it ended)
+        fail(f"the results database {shown_url(db)} failed ({type(exc).__name__}: "
+             f"{str(exc.orig).strip().splitlines()[0] if str(exc.orig).strip() else exc.orig!r})")
     _print_result(result, db)
 
 
@@ -115,7 +121,7 @@ def _interrupted(exc: "RunInterrupted", db: str, workdir: Path) -> None:
         f"\nrun {run_id} {exc}: finished stages are kept, and the current stage's steps in a "
         "mid-stage checkpoint (unless train.checkpoint_every is null); the run is marked "
         "'interrupted'.\n"
-        f"resume with: uncle-bench run --resume {run_id} --db {db} --workdir {workdir}",
+        f"resume with: uncle-bench run --resume {run_id} --db {shown_url(db)} --workdir {workdir}",
         err=True,
     )
     raise typer.Exit(exc.exit_code)

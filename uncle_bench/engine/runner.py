@@ -72,6 +72,7 @@ from uncle_bench.engine.config import RunConfig, TrainConfig, stable_hash
 from uncle_bench.engine.identity import stage_key, untrained_key
 from uncle_bench.engine.lease import Lease
 from uncle_bench.engine.optim import adam, lr_at_step, make_optimizer, total_steps
+from uncle_bench.engine.outage import DATABASE_ERRORS, stop_on_outage
 from uncle_bench.engine.stream import BatchStream, make_batch, resolve_crop
 from uncle_bench.engine.training import StageLog, train_stage
 from uncle_bench.engine.validation import HeldOut, with_validation
@@ -80,7 +81,7 @@ from uncle_bench.evaluation.errors import evaluate
 from uncle_bench.evaluation.specs import METRICS, PROTOCOL_VERSION, UNITS
 from uncle_bench.ops.losses import unsupervised_loss
 from uncle_bench.results.matrix import result_matrices
-from uncle_bench.results.store import LeaseError, ResultRow, ResultStore
+from uncle_bench.results.store import LeaseError, ResultRow, ResultStore, shown_url
 
 __all__ = [
     "RunResult",
@@ -476,7 +477,7 @@ def _save_partial(run: RunState, k: int, key: str, step: int, in_stage: dict,
     """The mid-stage checkpoint of stage ``k`` after ``step`` steps (``train_stage`` calls it
     every ``train.checkpoint_every`` steps): the run's state as a stage checkpoint of the stage in
     progress, with the loop's own state; written atomically over the previous one."""
-    _check_lease(run)  # a process that lost its lease writes nothing
+    _check_lease(run, outage=False)  # a process that lost its lease writes nothing
     state = replace(run.state_dict(loss_history), stage=k, stage_key=key, step=step,
                     in_stage=in_stage)
     save_stage_checkpoint(state, _partial_path(run, k))
@@ -534,7 +535,8 @@ def run_stage(run: RunState, k: int) -> None:
             n_steps = total_steps(train, run.stream.steps_per_epoch)
             run.echo(f"stage {k}: resuming at step {start} of {n_steps} from {path}")
         log = train_stage(run.model, run.strategy, ctx, run.stream, run.optimizer, train,
-                          run.progress, start, interrupts.check, in_stage=in_stage,
+                          run.progress, start, functools.partial(_check_step, run),
+                          in_stage=in_stage,
                           loss_history=history,
                           on_checkpoint=functools.partial(_save_partial, run, k, key))
         stage_cache.store(run, k, log)
@@ -563,10 +565,23 @@ def run_stage(run: RunState, k: int) -> None:
 # --------------------------------------------------------------------------------------------
 
 
-def _check_lease(run: RunState) -> None:
-    if run.lease is not None and run.lease.lost:
+def _check_lease(run: RunState, outage: bool = True) -> None:
+    """Raise :class:`LeaseError` when another process took the lease over; with ``outage``, the
+    database error the heartbeat kept failing with (the run then stops,
+    :func:`~uncle_bench.engine.outage.stop_on_outage`)."""
+    if run.lease is None:
+        return
+    if run.lease.lost:
         raise LeaseError(f"run {run.run_id}: another process took over the lease; this process "
                          "stops without writing")
+    if outage and run.lease.error is not None:
+        raise run.lease.error
+
+
+def _check_step(run: RunState) -> None:
+    """After every training step: a stop request (SIGINT/SIGTERM), the lease."""
+    interrupts.check()
+    _check_lease(run)
 
 
 def _close(run: RunState, status: str | None) -> None:
@@ -603,7 +618,9 @@ def finish(run: RunState, status: str) -> RunResult:
 def execute(run: RunState) -> RunResult:
     """Every phase after setup. The run ends ``complete``; ``interrupted`` on SIGINT/SIGTERM
     (:class:`~uncle_bench.engine.interrupts.RunInterrupted` is raised after the status is
-    written); ``failed`` on any other error. A process that lost its lease changes nothing."""
+    written); ``failed`` on any other error. A process that lost its lease changes nothing. A
+    database error (the database went away) raises
+    :class:`~uncle_bench.results.store.DatabaseUnreachable` (:mod:`uncle_bench.engine.outage`)."""
     try:
         with interrupts.handle_signals():
             evaluate_untrained(run)
@@ -618,11 +635,17 @@ def execute(run: RunState) -> RunResult:
     except LeaseError:
         _close(run, None)
         raise
+    except DATABASE_ERRORS as exc:
+        run.hooks.after_run(run, "failed")
+        stop_on_outage(run, exc)
     except BaseException:
         run.hooks.after_run(run, "failed")
         _close(run, "failed")
         raise
-    return finish(run, "complete")
+    try:
+        return finish(run, "complete")
+    except DATABASE_ERRORS as exc:  # every stage is written: only the status is missing
+        stop_on_outage(run, exc, "complete")
 
 
 #: what ``run_sequence(resume=...)`` (``uncle-bench run --resume MODE``) does when the database
@@ -674,8 +697,8 @@ def _existing_run(config: RunConfig, db_url: str, resume: str,
     chosen = (complete or matches)[0]
     if resume == "never":
         raise RunExistsError(
-            f"--resume never: {db_url} already holds run {chosen['id']} ({chosen['status']}) of "
-            f"this configuration ({config.model.name} / {config.strategy.name} on "
+            f"--resume never: {shown_url(db_url)} already holds run {chosen['id']} "
+            f"({chosen['status']}) of this configuration ({config.model.name} / {config.strategy.name} on "
             f"{config.sequence}, seed {config.seed}, config hash {config.hash()[:12]}); "
             "--resume missing continues it (or keeps it when it is complete), --resume always "
             "computes another run beside it"
@@ -721,7 +744,7 @@ def resume_run(run_id: str, *, db_url: str, workdir: str | Path,
     finally:
         store.close()
     if run_id not in runs:
-        raise ValueError(f"run {run_id!r} not found in {db_url}")
+        raise ValueError(f"run {run_id!r} not found in {shown_url(db_url)}")
     stored = runs[run_id]
     if stored["status"] == "complete":
         (echo or (lambda _m: None))(f"run {run_id} is already complete; nothing to resume")

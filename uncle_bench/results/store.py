@@ -47,6 +47,8 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError, OperationalError
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column
 
+from uncle_bench.core.liveness import holder_gone, stale_after
+
 
 def _aware(t: dt.datetime | None) -> dt.datetime:
     """SQLite returns naive datetimes for timezone-aware columns: they are UTC."""
@@ -181,11 +183,24 @@ def normalize_url(url_or_path: str) -> str:
     return f"sqlite:///{Path(url_or_path).expanduser().resolve()}"
 
 
+def shown_url(url_or_path: str) -> str:
+    """``url_or_path`` as messages print it: a URL's password as ``***``."""
+    if "://" not in url_or_path:
+        return url_or_path
+    try:
+        url = make_url(url_or_path)
+    except ArgumentError:
+        return url_or_path
+    return url_or_path if url.password is None else url.render_as_string(hide_password=True)
+
+
 #: the schema revision this version writes (``uncle_bench/results/migrations/versions``)
 SCHEMA_REVISION = "0004"
 MIGRATIONS_DIR = Path(__file__).resolve().parent / "migrations"
 #: run states: a run is ``running`` while a process holds its lease
 STATUSES = ("running", "complete", "failed", "interrupted")
+#: what :func:`shown_status` calls a ``running`` run whose lease holder is gone or stale
+ORPHANED = "orphaned"
 
 
 class StoreError(ValueError):
@@ -196,13 +211,45 @@ class LeaseError(StoreError):
     """Another process holds (or took over) the lease of a run."""
 
 
+class DatabaseUnreachable(StoreError):
+    """A run lost its database (a stage write or the heartbeat failed with a database error);
+    the message names the URL (password hidden), the error and the last finished stage."""
+
+
+def lease_gone(run: Mapping[str, Any], stale_after_s: float | None = None) -> bool:
+    """Whether no live process holds ``run``'s lease: none is recorded, its holder is gone
+    (:func:`uncle_bench.core.liveness.holder_gone`), or its heartbeat is older than
+    ``stale_after_s`` (default :func:`~uncle_bench.core.liveness.stale_after`)."""
+    owner = run.get("lease_owner")
+    if not owner or holder_gone(owner):
+        return True
+    limit = stale_after() if stale_after_s is None else stale_after_s
+    return (_now() - _aware(run.get("lease_heartbeat"))).total_seconds() > limit
+
+
+def shown_status(run: Mapping[str, Any]) -> str:
+    """The status ``report`` and the site show: the stored one, except :data:`ORPHANED` for a
+    ``running`` run that no live process executes (:func:`lease_gone`; a run row without lease
+    columns, as a bundle holds it, keeps its status)."""
+    status = str(run.get("status") or "")
+    if status == "running" and "lease_owner" in run and lease_gone(run):
+        return ORPHANED
+    return status
+
+
 def _sqlite_path(url: str) -> Path | None:
     return Path(url[len("sqlite:///"):]) if url.startswith("sqlite:///") else None
 
 
-def _check_sqlite_path(path: Path, shown: str) -> None:
+def _check_sqlite_path(path: Path, shown: str, read_only: bool = False) -> None:
     if path.is_dir():
         raise StoreError(f"--db {shown}: is a directory, expected an SQLite file path")
+    if read_only:
+        if not path.is_file():
+            raise StoreError(f"--db {shown}: results database does not exist")
+        if not os.access(path, os.R_OK):
+            raise StoreError(f"--db {shown}: the file is not readable")
+        return
     parent = path.parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
@@ -212,6 +259,27 @@ def _check_sqlite_path(path: Path, shown: str) -> None:
         raise StoreError(f"--db {shown}: folder {parent} is not writable")
     if path.exists() and not os.access(path, os.R_OK | os.W_OK):
         raise StoreError(f"--db {shown}: the file is not readable and writable")
+
+
+def _read_only_url(path: Path) -> str:
+    """An SQLite URI that opens ``path`` read-only (``mode=ro``); as immutable where that cannot
+    open it (a WAL database in a read-only folder without its shared-memory file)."""
+    import sqlite3
+    from urllib.parse import quote
+
+    uri = f"file:{quote(str(path.resolve()))}?mode=ro"
+    try:
+        conn = sqlite3.connect(uri, uri=True)
+        try:
+            conn.execute("PRAGMA schema_version")
+        finally:
+            conn.close()
+    except sqlite3.OperationalError as exc:
+        if "unable to open" in str(exc):
+            uri += "&immutable=1"
+    except sqlite3.DatabaseError:
+        pass  # not a database: opening it through the engine names that
+    return f"sqlite:///{uri}&uri=true"
 
 
 def _engine(url: str, shown: str):
@@ -266,16 +334,28 @@ class ResultStore:
     Opening is safe under concurrent first use: SQLite runs in WAL mode with a 60 s busy timeout,
     and creating the schema tolerates another process creating it at the same moment. A
     database of an older schema is migrated on open (Alembic, :data:`MIGRATIONS_DIR`).
+
+    ``read_only=True`` (``report``) writes nothing: an SQLite file opens with ``mode=ro`` (a
+    read-only file or folder is fine), and a schema that needs a migration is an error.
     """
 
-    def __init__(self, url: str):
-        self.shown = url
+    def __init__(self, url: str, *, read_only: bool = False):
+        self.shown = shown_url(url)
         self.url = normalize_url(url)
+        self.read_only = read_only
         path = _sqlite_path(self.url)
         if path is not None:
-            _check_sqlite_path(path, url)
-        self.engine = _engine(self.url, url)
-        if self.engine.dialect.name == "sqlite":
+            _check_sqlite_path(path, self.shown, read_only)
+        if read_only and path is not None:
+            self.engine = _engine(_read_only_url(path), self.shown)
+
+            @event.listens_for(self.engine, "connect")
+            def _wait(dbapi_conn, _record):  # pragma: no cover - trivial
+                dbapi_conn.execute("PRAGMA busy_timeout=60000")
+
+        else:
+            self.engine = _engine(self.url, self.shown)
+        if self.engine.dialect.name == "sqlite" and not read_only:
 
             @event.listens_for(self.engine, "connect")
             def _pragmas(dbapi_conn, _record):  # pragma: no cover - trivial
@@ -293,13 +373,26 @@ class ResultStore:
                 conn.exec_driver_sql("BEGIN IMMEDIATE")
 
         try:
-            self._create_schema()
+            self._check_schema() if read_only else self._create_schema()
         except DBAPIError as exc:
             self.engine.dispose()
-            raise StoreError(f"--db {url}: {_reason(exc)}") from None
+            raise StoreError(f"--db {self.shown}: {_reason(exc)}") from None
         except BaseException:
             self.engine.dispose()
             raise
+
+    def _check_schema(self) -> None:
+        """A read-only open: the schema must be :data:`SCHEMA_REVISION` already."""
+        revision = self.schema_revision()
+        if revision == SCHEMA_REVISION:
+            return
+        what = ("has no recorded schema revision" if revision is None
+                else f"has schema revision {revision!r}")
+        raise StoreError(
+            f"--db {self.shown}: the database {what}, this uncle-bench reads {SCHEMA_REVISION!r}; "
+            "a read-only command does not migrate it: open it once with a writing command "
+            "(uncle-bench run, sweep) or upgrade uncle-bench if it is newer"
+        )
 
     def _create_schema(self, attempts: int = 5) -> None:
         """Bring the schema to :data:`SCHEMA_REVISION` with the Alembic migrations (a new
@@ -472,8 +565,10 @@ class ResultStore:
 
     def acquire_lease(self, run_id: str, owner: str, stale_after_s: float) -> None:
         """Take the lease of ``run_id`` for ``owner`` and mark it ``running``, atomically: only
-        if no one holds it, or its holder's heartbeat is older than ``stale_after_s`` (a crashed
-        process). Raises :class:`LeaseError` naming the holder otherwise."""
+        if no one holds it, its holder's heartbeat is older than ``stale_after_s`` (a crashed
+        process elsewhere), or its holder is a process of this host that is gone
+        (:func:`~uncle_bench.core.liveness.holder_gone`: taken over at once). Raises
+        :class:`LeaseError` naming the holder otherwise."""
         now = _now()
         stale = now - dt.timedelta(seconds=stale_after_s)
         with self.engine.begin() as conn:
@@ -489,11 +584,21 @@ class ResultStore:
         run = self.run(run_id)
         if run is None:
             raise KeyError(f"no run {run_id!r} in {self.shown}")
+        holder = run["lease_owner"]
+        if holder_gone(holder):
+            with self.engine.begin() as conn:  # only while that dead holder still has it
+                done = conn.execute(
+                    update(Run).where(Run.id == run_id).where(Run.lease_owner == holder)
+                    .values(lease_owner=owner, lease_heartbeat=now, status="running")
+                ).rowcount
+            if done == 1:
+                return
+            run = self.run(run_id) or run
         age = (now - _aware(run["lease_heartbeat"])).total_seconds()
         raise LeaseError(
             f"run {run_id} is being executed by {run['lease_owner']} (last heartbeat {age:.0f} s "
             f"ago); wait for it to finish or stop it. A lease without a heartbeat for "
-            f"{stale_after_s:.0f} s is taken over."
+            f"{stale_after_s:.0f} s, or whose process on this host is gone, is taken over."
         )
 
     def heartbeat(self, run_id: str, owner: str) -> bool:

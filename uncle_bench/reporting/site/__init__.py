@@ -75,7 +75,7 @@ def collect_runs(db: str | None = None, bundles: str | Path | None = None, *,
     exist) and/or the bundle folder ``bundles``; a run in both is shown once (the database's).
     With ``rejected`` (a list), a refused bundle is left out and appended to it as ``(path,
     reason)`` instead of raising (:func:`~.data.runs_from_bundles`)."""
-    from uncle_bench.results.store import ResultStore, normalize_url
+    from uncle_bench.results.store import ResultStore, normalize_url, shown_status
 
     groups, sources = [], []
     if db is not None:
@@ -84,9 +84,12 @@ def collect_runs(db: str | None = None, bundles: str | Path | None = None, *,
             raise LeaderboardError(f"--db {db}: results database does not exist")
         store = ResultStore(db)
         try:
-            groups.append(runs_from_store(store, registry))
+            found = runs_from_store(store, registry)
         finally:
             store.close()
+        for run in found:  # "orphaned": running, but no live process holds its lease
+            run.run["status"] = shown_status(run.run)
+        groups.append(found)
         sources.append(_shown(db))
     if bundles is not None:
         groups.append(runs_from_bundles(bundles, registry, rejected=rejected))
