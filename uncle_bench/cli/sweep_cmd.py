@@ -59,16 +59,27 @@ def sweep_cmd(
                              num_threads=grid.num_threads, gpus_per_task=grid.gpus_per_task)
     except (RuntimeError, ValueError) as exc:
         fail(str(exc))
-    result = run_sweep(plan, executor=pool, db_url=db, workdir=workdir, cache=not no_cache,
-                       echo=(lambda _m: None) if quiet else typer.echo)
+    from sqlalchemy.exc import InterfaceError, OperationalError
+
+    from uncle_bench.results.store import shown_url
+
+    try:
+        result = run_sweep(plan, executor=pool, db_url=db, workdir=workdir, cache=not no_cache,
+                           echo=(lambda _m: None) if quiet else typer.echo)
+    except (OperationalError, InterfaceError) as exc:
+        reason = str(exc.orig).strip().splitlines()[0] if str(exc.orig).strip() else exc.orig
+        fail(f"the results database {shown_url(db)} is unreachable ({type(exc).__name__}: "
+             f"{reason}); the sweep stopped; finished stages are kept; the same command "
+             "continues it", code=1)
     typer.echo("")
     for cell in result.cells:
         extra = f": {cell.message.splitlines()[0]}" if cell.message else ""
         typer.echo(f"{cell.status:<11} {cell.label} (run {cell.run_id}; {cell.trained} trained, "
                    f"{cell.reused} reused){extra}")
     typer.echo(f"\n{result.stage_trainings} stage trainings, {result.stage_reuses} reused from "
-               f"the cache, {len(result.failed_tasks)} tasks failed or not run; "
-               f"{result.wall_time_s:.1f} s; results in {db}")
+               f"the cache, {len(result.failed_tasks)} tasks failed or not run, "
+               f"{len(result.unfinished)} of {len(result.cells)} runs unfinished; "
+               f"{result.wall_time_s:.1f} s; results in {shown_url(db)}")
     if any(spec.grid for spec in grid.strategy_specs()):
         _print_selection(plan, db)
     if not result.ok:

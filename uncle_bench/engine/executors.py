@@ -9,7 +9,9 @@ write).
 
 * :class:`LocalExecutor`: a pool of ``spawn``-started worker processes (``workers``, default the
   CPU count divided by the threads per task). A worker that dies (killed, out of memory) fails
-  its task; the pool is started again for the rest.
+  its task; the pool is started again for the rest. With :meth:`LocalExecutor.track_workers`
+  each worker records itself in the driver's folder (:mod:`uncle_bench.engine.sweep_workers`),
+  so that a driver started after this one died can end the workers it left.
 * :class:`RayExecutor`: one Ray task per stage task, requesting ``num_threads`` CPUs and, where
   the cluster has GPUs and the run's device is not ``cpu``, ``gpus_per_task`` GPUs (default 1).
   ``address=None`` starts a local Ray instance (and stops it at the end); ``address="auto"`` or
@@ -50,12 +52,24 @@ class LocalExecutor:
     def __init__(self, workers: int | None = None, num_threads: int = 1):
         cpus = os.cpu_count() or 1
         self.workers = workers or max(1, cpus // max(1, num_threads))
+        self._record_in: str | None = None
         self._pool = self._new_pool()
         self._futures: dict[cf.Future, str] = {}
 
     def _new_pool(self) -> cf.ProcessPoolExecutor:
+        from uncle_bench.engine.sweep_workers import record_worker
+
+        record = {} if self._record_in is None else {"initializer": record_worker,
+                                                      "initargs": (self._record_in,)}
         return cf.ProcessPoolExecutor(max_workers=self.workers,
-                                      mp_context=multiprocessing.get_context("spawn"))
+                                      mp_context=multiprocessing.get_context("spawn"), **record)
+
+    def track_workers(self, folder: str | os.PathLike) -> None:
+        """Every worker started from now on records itself in ``folder`` (before any task)."""
+        self._record_in = str(folder)
+        if not self._futures:  # no task yet, so no worker either: start the pool anew
+            self._pool.shutdown(wait=True)
+            self._pool = self._new_pool()
 
     def submit(self, task_id: str, spec: Mapping[str, Any], training: bool = True) -> None:
         try:

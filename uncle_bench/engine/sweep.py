@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import itertools
 import os
-import threading
 import time
 import traceback
 import uuid
@@ -400,7 +399,9 @@ def run_task(spec: Mapping[str, Any]) -> dict[str, Any]:
 class CellOutcome:
     run_id: str
     label: str
-    status: str  # complete | failed | skipped (done or held elsewhere) | interrupted
+    #: complete | failed | skipped (complete before, or completed by another process) |
+    #: interrupted | unfinished (another process took its lease over)
+    status: str
     message: str = ""
     trained: int = 0
     reused: int = 0
@@ -415,46 +416,13 @@ class SweepResult:
     stage_reuses: int
 
     @property
+    def unfinished(self) -> list[CellOutcome]:
+        """The cells whose run is not complete."""
+        return [c for c in self.cells if c.status not in ("complete", "skipped")]
+
+    @property
     def ok(self) -> bool:
-        return not self.failed_tasks and all(c.status in ("complete", "skipped") for c in self.cells)
-
-
-class _Heartbeat:
-    """One thread renewing the leases of every run this driver holds."""
-
-    def __init__(self, store, owner: str, interval: float):
-        self.store, self.owner, self.interval = store, owner, interval
-        self.runs: set[str] = set()
-        self.lost: set[str] = set()
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._beat, name="sweep-leases", daemon=True)
-        self._thread.start()
-
-    def add(self, run_id: str) -> None:
-        with self._lock:
-            self.runs.add(run_id)
-
-    def remove(self, run_id: str) -> None:
-        with self._lock:
-            self.runs.discard(run_id)
-
-    def _beat(self) -> None:
-        while not self._stop.wait(self.interval):
-            with self._lock:
-                runs = sorted(self.runs)
-            for run_id in runs:
-                try:
-                    if not self.store.heartbeat(run_id, self.owner):
-                        with self._lock:
-                            self.lost.add(run_id)
-                            self.runs.discard(run_id)
-                except Exception:  # noqa: BLE001 - a busy database: the next beat tries again
-                    continue
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5)
+        return not self.failed_tasks and not self.unfinished
 
 
 def _run_fields(cell: Cell, registry: Registries, grid: GridSpec) -> dict[str, Any]:
@@ -485,8 +453,14 @@ def run_sweep(plan: SweepPlan, *, executor: Any, db_url: str, workdir: str | os.
               cache: bool = True, echo: Callable[[str], None] | None = None,
               registry: Registries | None = None) -> SweepResult:
     """Execute ``plan`` on ``executor`` (:mod:`uncle_bench.engine.executors`), writing every
-    stage into ``db_url`` from this process. Returns what happened to each cell."""
-    from uncle_bench.engine.lease import new_owner, stale_after
+    stage into ``db_url`` from this process. Returns what happened to each cell.
+
+    First the workers that a dead driver of this host left running on ``workdir`` are ended
+    (:mod:`uncle_bench.engine.sweep_workers`). A cell whose lease a dead process holds is taken
+    over (the liveness rule of :mod:`uncle_bench.engine.lease`); one a live process executes is
+    waited for, and taken over if that process stops before completing it."""
+    from uncle_bench.engine.lease import Heartbeat, new_owner, stale_after
+    from uncle_bench.engine.sweep_workers import close_driver, end_orphaned_workers, open_driver
     from uncle_bench.results.store import ResultRow, ResultStore
 
     echo = echo or (lambda _m: None)
@@ -499,38 +473,65 @@ def run_sweep(plan: SweepPlan, *, executor: Any, db_url: str, workdir: str | os.
     store = ResultStore(db_url)
     owner = new_owner()
     stale = stale_after()
-    beat = _Heartbeat(store, owner, max(0.05, stale / 4))
+    for line in end_orphaned_workers(workdir):  # before any cell is claimed: they write there
+        echo(line)
+    record = open_driver(workdir, owner)
+    if hasattr(executor, "track_workers"):
+        executor.track_workers(record)
+    beat = Heartbeat(store, owner, max(0.05, stale / 4))
+    poll_s = max(0.05, min(2.0, stale / 4))  # how often the cells of other processes are read
     outcomes = {c.index: CellOutcome(c.run_id, c.label, "pending") for c in plan.cells}
     done: dict[str, dict] = {}  # task id -> {"checkpoint", "stage_key"} of its finished stage
     failed: dict[str, str] = {}
-    skipped: set[str] = set()
+    skipped: set[str] = set()  # tasks of cells that are not this driver's
     attempts: dict[str, int] = {}
     roots: dict[str, str] = {}  # a task not run -> the failed task it waited for
     cell_wall: dict[int, float] = {}
+    claimed: dict[int, dict[int, dict]] = {}
+    held: dict[int, str] = {}  # cells a live process executes -> its owner
+    fields: dict[int, dict[str, Any]] = {}
+    pending: list[Task] = []
     trained = reused = 0
-    try:
-        # claim the cells: a run that is complete, or held by a live driver, is not ours
-        claimed: dict[int, dict[int, dict]] = {}
-        for cell in plan.cells:
-            state, stages = store.claim_run(cell.run_id, owner, stale,
-                                            **_run_fields(cell, registry, grid))
-            if state == "complete":
-                outcomes[cell.index] = CellOutcome(cell.run_id, cell.label, "skipped",
-                                                   "already complete")
-            elif state == "held":
-                outcomes[cell.index] = CellOutcome(cell.run_id, cell.label, "skipped",
-                                                   "being executed by another process")
-            else:
-                claimed[cell.index] = {s["stage"]: s for s in stages}
-                beat.add(cell.run_id)
+
+    def claim(cell: Cell) -> None:
+        """Claim ``cell``: a complete run is skipped, one a live process holds is waited for,
+        anything else is this driver's (its finished stages are kept)."""
+        if cell.index not in fields:
+            fields[cell.index] = _run_fields(cell, registry, grid)
+        state, stages = store.claim_run(cell.run_id, owner, stale, **fields[cell.index])
+        waited = held.pop(cell.index, None)
+        if state == "complete":
+            outcomes[cell.index] = CellOutcome(
+                cell.run_id, cell.label, "skipped",
+                "completed by another process" if waited else "already complete")
+        elif state == "held":
+            holder = (store.run(cell.run_id) or {}).get("lease_owner") or "another process"
+            if waited is None:
+                echo(f"{cell.label}: run {cell.run_id} is being executed by {holder}; waiting "
+                     "for it")
+            held[cell.index] = holder
+        else:
+            if waited is not None:
+                echo(f"{cell.label}: {waited} stopped before completing it; taking it over")
+            claimed[cell.index] = {s["stage"]: s for s in stages}
+            beat.add(cell.run_id)
         for task in plan.tasks.values():
-            stages = claimed.get(task.cell)
-            if stages is None:
-                skipped.add(task.id)  # another driver's cell (or complete): its stages exist
-            elif task.stage in stages:
-                done[task.id] = stages[task.stage]
-        pending = [t for t in plan.tasks.values() if t.id not in done and t.id not in skipped]
+            if task.cell != cell.index:
+                continue
+            if cell.index not in claimed:
+                skipped.add(task.id)  # another process's cell (or complete): its stages exist
+                continue
+            skipped.discard(task.id)
+            if task.stage in claimed[cell.index]:
+                done[task.id] = claimed[cell.index][task.stage]
+            elif task.id not in done:
+                pending.append(task)
+
+    try:
+        for cell in plan.cells:
+            claim(cell)
         running: dict[str, Task] = {}
+        last_poll = time.monotonic()
 
         def ready(task: Task) -> bool:
             return all(d in done or (d in skipped and d != f"{task.cell}:{task.stage - 1}")
@@ -563,11 +564,19 @@ def run_sweep(plan: SweepPlan, *, executor: Any, db_url: str, workdir: str | os.
             outcome.status, outcome.message = status, message
             beat.remove(cell.run_id)
             if cell.run_id in beat.lost:
-                outcome.status, outcome.message = "skipped", "lease taken over by another process"
+                outcome.status, outcome.message = "unfinished", "lease taken over by another process"
                 return
             store.finish_run(cell.run_id, status, cell_wall.get(index, 0.0), lease_owner=owner)
 
-        while pending or running:
+        def poll_held() -> None:
+            nonlocal last_poll
+            last_poll = time.monotonic()
+            for index in sorted(held):
+                claim(plan.cells[index])
+
+        while pending or running or held:
+            if beat.error is not None:  # the database stopped answering the heartbeat
+                raise beat.error
             for task in list(pending):
                 bad = blocked_by(task)
                 if bad is not None:
@@ -597,6 +606,10 @@ def run_sweep(plan: SweepPlan, *, executor: Any, db_url: str, workdir: str | os.
                     for task in pending:
                         failed[task.id] = "not run: its dependencies never finished"
                     pending.clear()
+                    continue
+                if held:  # only other processes' cells are left: wait for them
+                    time.sleep(max(0.0, poll_s - (time.monotonic() - last_poll)))
+                    poll_held()
                     continue
                 break
             for task_id, result, error in executor.wait():
@@ -637,6 +650,8 @@ def run_sweep(plan: SweepPlan, *, executor: Any, db_url: str, workdir: str | os.
                 echo(f"{cell.label} stage {task.stage}: "
                      f"{'reused' if result['reused'] else 'trained'} "
                      f"({result['wall_time_s']:.1f} s, pid {result['pid']})")
+            if held and time.monotonic() - last_poll >= poll_s:
+                poll_held()
         for index, outcome in outcomes.items():
             if outcome.status == "pending" and index in claimed:
                 ids = [t.id for t in plan.tasks.values() if t.cell == index]
@@ -649,7 +664,7 @@ def run_sweep(plan: SweepPlan, *, executor: Any, db_url: str, workdir: str | os.
                 try:
                     store.finish_run(plan.cells[index].run_id, "interrupted",
                                      cell_wall.get(index, 0.0), lease_owner=owner)
-                except Exception:  # noqa: BLE001 - leave it: the lease goes stale
+                except Exception:  # noqa: BLE001 - leave it: its lease dies with this process
                     pass
                 outcome.status = "interrupted"
         raise
@@ -657,6 +672,7 @@ def run_sweep(plan: SweepPlan, *, executor: Any, db_url: str, workdir: str | os.
         beat.stop()
         executor.close()
         store.close()
+        close_driver(record)
     return SweepResult([outcomes[i] for i in sorted(outcomes)], failed,
                        time.perf_counter() - started, trained, reused)
 
