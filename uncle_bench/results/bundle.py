@@ -70,6 +70,7 @@ __all__ = [
     "Bundle",
     "BundleError",
     "bundle_runs",
+    "thin_losses",
     "canonical_json",
     "cell_label",
     "content_hash",
@@ -525,6 +526,30 @@ def load_bundles(directory: str | os.PathLike) -> Pairs:
 # --------------------------------------------------------------------------------------------
 
 
+#: the most loss read-outs a bundle keeps per (stage, loss term); a ``paper`` run logs ~10^5
+MAX_LOSS_POINTS = 500
+
+
+def thin_losses(losses: Sequence[Mapping[str, Any]],
+                max_points: int = MAX_LOSS_POINTS) -> list[dict[str, Any]]:
+    """At most ``max_points`` read-outs per ``(stage, name)``, evenly spaced by position and
+    always with the first and the last, in the input's order. The loss curves of a bundle are for
+    plots (the site's run page); a ``paper``-preset run logs so many read-outs that its bundle
+    would pass the file-size limit otherwise. Fewer read-outs than ``max_points`` are kept as
+    they are."""
+    groups: dict[tuple[int, str], list[int]] = {}
+    for i, loss in enumerate(losses):
+        groups.setdefault((int(loss["stage"]), str(loss["name"])), []).append(i)
+    keep: set[int] = set()
+    for positions in groups.values():
+        n = len(positions)
+        if n <= max_points:
+            keep.update(positions)
+            continue
+        keep.update(positions[round(k * (n - 1) / (max_points - 1))] for k in range(max_points))
+    return [dict(loss) for i, loss in enumerate(losses) if i in keep]
+
+
 def bundle_runs(store: ResultStore, run_ids: Iterable[str]) -> list[dict[str, Any]]:
     """The bundle entries (provenance and rows) of ``run_ids`` in ``store``, in that order."""
     runs = {r["id"]: r for r in store.runs()}
@@ -560,8 +585,9 @@ def bundle_runs(store: ResultStore, run_ids: Iterable[str]) -> list[dict[str, An
                         "stage_key": st["stage_key"], "steps": int(st["steps"]),
                         "wall_time_s": float(st["wall_time_s"])}
                        for st in store.stages(run_id)],
-            "losses": [{"stage": int(x["stage"]), "step": int(x["step"]), "name": x["name"],
-                        "value": float(x["value"])} for x in store.loss_history(run_id)],
+            "losses": thin_losses([{"stage": int(x["stage"]), "step": int(x["step"]),
+                                    "name": x["name"], "value": float(x["value"])}
+                                   for x in store.loss_history(run_id)]),
             "rows": [
                 {
                     "stage": int(row["stage"]),
