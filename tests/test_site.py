@@ -27,6 +27,7 @@ import torch
 from sqlalchemy import text
 from typer.testing import CliRunner
 
+import uncle_bench
 from uncle_bench import hookimpl
 from uncle_bench.api import CLStrategy
 from uncle_bench.api.testing import TINY_DATASETS, TINY_SEQUENCE, TinyModel, tiny_config
@@ -34,6 +35,8 @@ from uncle_bench.cli import app
 from uncle_bench.core.loader import get_registry, load_registry
 from uncle_bench.core.registry import PluginSource
 from uncle_bench.engine.runner import RunHooks, run_sequence
+from uncle_bench.evaluation.ranking import bootstrap_interval
+from uncle_bench.evaluation.specs import PROTOCOL_VERSION
 from uncle_bench.reporting.site import (
     IDENTITY_TRACK,
     STANDARD_TRACK,
@@ -44,7 +47,8 @@ from uncle_bench.reporting.site import (
     comparability_key,
     track_of,
 )
-from uncle_bench.reporting.tables import long_table, seed_table
+from uncle_bench.reporting.site.setups import setup_of
+from uncle_bench.reporting.tables import long_table, seed_table, summary_table
 from uncle_bench.results.store import ResultStore
 
 # --------------------------------------------------------------------------------------------
@@ -143,8 +147,8 @@ def site(tmp_path_factory):
 
 
 class _Tables(HTMLParser):
-    """``{table id: {"columns": [data-key...], "rows": [[(text, data-sort)...]...]}}``, plus
-    every ``src``/``href`` and the ``svg`` elements (class, id)."""
+    """``{table id: {"columns": [data-key...], "rows": [[(text, data-sort, class)...]...]}}``,
+    plus every ``src``/``href`` and the ``svg`` elements (class, id)."""
 
     def __init__(self):
         super().__init__()
@@ -174,7 +178,7 @@ class _Tables(HTMLParser):
         elif self._table is not None and tag == "tr":
             self._row = []
         elif self._table is not None and tag == "td":
-            self._cell = ["", a.get("data-sort", a.get("data-value"))]
+            self._cell = ["", a.get("data-sort", a.get("data-value")), a.get("class") or ""]
 
     def handle_data(self, data):
         if self._cell is not None:
@@ -182,7 +186,7 @@ class _Tables(HTMLParser):
 
     def handle_endtag(self, tag):
         if tag == "td" and self._cell is not None and self._row is not None:
-            self._row.append((self._cell[0].strip(), self._cell[1]))
+            self._row.append((self._cell[0].strip(), self._cell[1], self._cell[2]))
             self._cell = None
         elif tag == "tr" and self._row is not None and self._table is not None:
             if self._row:
@@ -202,6 +206,16 @@ def _records(table: dict) -> list[dict[str, tuple[str, str | None]]]:
     return [dict(zip(table["columns"], row)) for row in table["rows"]]
 
 
+#: the setup of the tiny runs (no preset): the prefix of their tables' ids
+SETUP = setup_of({"preset": None, "protocol_version": PROTOCOL_VERSION,
+                  "harness_version": uncle_bench.__version__}).id
+
+
+def _table(track: str, metric: str = "mae") -> str:
+    """The id of a ranking table of the tiny runs' setup."""
+    return f"{SETUP}-{track}-{metric}"
+
+
 def _run_id(site, strategy: str, seed: int, threads: int = 1) -> str:
     (run,) = [r for r in site.runs if r["strategy"] == strategy and r["seed"] == seed
               and r["num_threads"] == threads]
@@ -214,45 +228,57 @@ def _run_id(site, strategy: str, seed: int, threads: int = 1) -> str:
 
 
 def test_the_index_lists_every_registered_sequence_with_its_complete_runs(site):
-    page = _parse((site.out / "index.html").read_text())
+    html = (site.out / "index.html").read_text()
+    page = _parse(html)
     rows = {r["sequence"][0]: r for r in _records(page.tables["sequences"])}
+    empty = {r["sequence"][0]: r for r in _records(page.tables["empty-sequences"])}
     live = get_registry().names("sequences")
     paper = ["nyu_v2-scannet-void", "nyu_v2-void-scannet", "kitti-waymo-vkitti",
              "kitti-vkitti-waymo", "kitti-nyu_v2-waymo"]
     assert set(paper) | {f"synthetic-{p}" for p in paper} <= set(live)
-    assert set(live) | {"tiny-3"} == set(rows)
+    # only sequences with runs are in the table; the registered ones without are folded away
+    assert set(rows) == {"tiny-3"} and set(empty) == set(live)
+    assert html.index('<details class="empty-sequences">') < html.index('id="empty-sequences"')
     for name in live:
-        assert rows[name]["complete"] == ("0", "0") and rows[name]["all"] == ("0", "0")
         assert (site.out / "sequences" / f"{name}.html").is_file()
         assert f"sequences/{name}.html" in page.links
-    # 5 complete runs (one of them on the identity track) and a crashed one
+    # 5 complete runs (one of them on the identity track) and a crashed one, of 3 methods
     assert rows["tiny-3"]["complete"][0] == "5" and rows["tiny-3"]["all"][0] == "6"
-    assert rows["tiny-3"]["identity"][0] == "1"
-    assert rows["synthetic-nyu_v2-scannet-void"]["kind"][0] == "synthetic twin"
+    assert rows["tiny-3"]["identity"][0] == "1" and rows["tiny-3"]["methods"][0] == "3"
+    # tiny-3 is not a twin: its reference setup is the paper preset, of which it has no run
+    assert rows["tiny-3"]["leader"][0] == "no paper-preset results yet"
+    assert empty["synthetic-nyu_v2-scannet-void"]["kind"][0] == "synthetic twin"
+    assert empty["nyu_v2-scannet-void"]["reported"][0] == "tab:indoor1"
+    assert empty["synthetic-nyu_v2-scannet-void"]["reported"][0] == "–"
 
 
 def test_seeds_are_averaged_only_within_one_harness_protocol_preset_and_thread_count(site):
     page = _parse((site.out / "sequences" / "tiny-3.html").read_text())
-    standard = _records(page.tables[f"{STANDARD_TRACK}-mae"])
-    entries = sorted((r["strategy"][0], r["threads"][0], r["seeds"][0]) for r in standard)
-    # finetune on 1 and on 2 threads are two rows; the crashed finetune seed 2 is in none
-    assert entries == [("finetune", "1", "2"), ("finetune", "2", "1"), ("replay", "1", "1")]
-    assert "oracle-id" not in {r["strategy"][0] for r in standard}
-    identity = _records(page.tables[f"{IDENTITY_TRACK}-mae"])
-    assert [r["strategy"][0] for r in identity] == ["oracle-id"]
+    standard = _records(page.tables[_table(STANDARD_TRACK)])
+    entries = sorted((r["method"][1], r["n"][0]) for r in standard)
+    # finetune on 1 and on 2 threads are two rows, labelled; the crashed seed 2 is in none
+    assert entries == [("tiny + finetune (1 thread)", "2"), ("tiny + finetune (2 threads)", "1"),
+                       ("tiny + replay (1 thread)", "1")]
+    identity = _records(page.tables[_table(IDENTITY_TRACK)])
+    assert [r["method"][1] for r in identity] == ["tiny + oracle-id"]
     # every metric has its table on both tracks
     for track in (STANDARD_TRACK, IDENTITY_TRACK):
         for metric in ("mae", "rmse", "imae", "irmse"):
-            assert f"{track}-{metric}" in page.tables
+            assert _table(track, metric) in page.tables
+    # fewer than 3 seeds: listed, not ranked
+    assert {r["rank"][0] for r in standard} == {"needs >= 3 seeds"}
 
-    # the cell is seed_table's mean ± sd over exactly the two 1-thread finetune runs
-    ids = {_run_id(site, "finetune", 0), _run_id(site, "finetune", 1)}
+    # the cell is the mean and 95 % bootstrap interval over exactly the two 1-thread finetune
+    # runs, in seed order; the mean is seed_table's
+    ids = [_run_id(site, "finetune", 0), _run_id(site, "finetune", 1)]
     rows = [r for r in site.rows if r["run_id"] in ids]
     runs = [{**r, "run_id": r["id"]} for r in site.runs if r["id"] in ids]
     expected = seed_table(rows, runs).set_index("metric").loc["mae"]
-    (cell,) = [r for r in standard if r["strategy"][0] == "finetune" and r["threads"][0] == "1"]
-    assert cell["ap"][0] == (f"{expected['average_performance']:.2f} ± "
-                             f"{expected['average_performance_sd']:.2f}")
+    per_seed = summary_table(rows, runs).set_index(["run_id", "metric"])
+    aps = [per_seed.loc[(i, "mae"), "average_performance"] for i in ids]
+    low, high = bootstrap_interval(aps)
+    (cell,) = [r for r in standard if r["method"][1] == "tiny + finetune (1 thread)"]
+    assert cell["ap"][0] == f"{expected['average_performance']:.2f} [{low:.2f}, {high:.2f}]"
     assert float(cell["ap"][1]) == pytest.approx(expected["average_performance"])
     assert float(cell["af"][1]) == pytest.approx(expected["average_forgetting_pct"])
     # all runs, the crashed one included, are listed with links to their pages
@@ -351,10 +377,9 @@ def _fake_run(**changes) -> SiteRun:
     return SiteRun(run=run, rows=[])
 
 
-def test_runs_differing_only_in_seed_device_or_data_root_are_seeds_of_one_entry():
+def test_runs_differing_only_in_seed_or_data_root_are_seeds_of_one_entry():
     base = comparability_key(_fake_run())
     assert comparability_key(_fake_run(id="other", seed=3, config={"seed": 3})) == base
-    assert comparability_key(_fake_run(device="cuda", config={"device": "cuda"})) == base
     moved = {"data": {"datasets": {"a": {"root": "/elsewhere", "options": {}}}}}
     assert comparability_key(_fake_run(config=moved)) == base
 
@@ -362,9 +387,9 @@ def test_runs_differing_only_in_seed_device_or_data_root_are_seeds_of_one_entry(
 @pytest.mark.parametrize("change", [
     {"harness_version": "0.2.0"}, {"protocol_version": "2"}, {"preset": "paper"},
     {"num_threads": 4}, {"data_fingerprints": {"a": "y"}},
-    {"config": {"train": {"batch_size": 4}}},
+    {"config": {"train": {"batch_size": 4}}}, {"device": "cuda", "config": {"device": "cuda"}},
 ])
-def test_runs_differing_in_version_preset_threads_data_or_setup_are_never_averaged(change):
+def test_runs_differing_in_version_preset_threads_device_data_or_setup_are_never_averaged(change):
     assert comparability_key(_fake_run(**change)) != comparability_key(_fake_run())
 
 
@@ -413,8 +438,8 @@ def test_bundles_are_merged_with_the_database_and_duplicates_shown_once(site, tm
     assert summary.runs == len(RUNS) + 1
     assert any(copied["id"] in note for note in summary.notes)
     page = _parse((tmp_path / "out" / "sequences" / "tiny-3.html").read_text())
-    identity = {r["strategy"][0] for r in _records(page.tables[f"{IDENTITY_TRACK}-mae"])}
-    assert identity == {"oracle-id", "their-method"}
+    identity = {r["method"][1] for r in _records(page.tables[_table(IDENTITY_TRACK)])}
+    assert identity == {"tiny + oracle-id", "tiny + their-method"}
     assert (tmp_path / "out" / "runs" / "bundle-run-1.html").is_file()
     # bundles alone, no database
     only = build_leaderboard(tmp_path / "only", bundles=folder, registry=site.registry)
@@ -446,8 +471,8 @@ def test_a_bundle_written_by_the_submissions_module_builds_the_same_pages(site, 
     assert ("plot losses", "losses") in page.svgs  # the bundle carries the loss history
     assert "bundle oracle.json" in html
     sequence = _parse((tmp_path / "out" / "sequences" / "tiny-3.html").read_text())
-    assert [r["strategy"][0] for r in _records(sequence.tables[f"{IDENTITY_TRACK}-mae"])] == [
-        "oracle-id"]
+    assert [r["method"][1] for r in _records(sequence.tables[_table(IDENTITY_TRACK)])] == [
+        "tiny + oracle-id"]
     # the same run from the database and from the bundle is shown once, the database's
     both = build_leaderboard(tmp_path / "both", db=str(site.db), bundles=folder,
                              registry=site.registry)
@@ -465,8 +490,9 @@ def test_bundles_without_the_bundle_module_fail_with_one_line(tmp_path, monkeypa
 
 
 def _track_html(html: str, track: str) -> str:
-    start = html.index(f'id="track-{track}"')
-    return html[start: html.index("</section>", start)]
+    start = html.index(f'id="{SETUP}-track-{track}"')
+    ends = [html.find(mark, start + 1) for mark in ('<div class="track"', "</section>")]
+    return html[start: min(e for e in ends if e >= 0)]
 
 
 def test_the_paper_tables_can_replace_the_site_tables_per_track(site, tmp_path):
@@ -537,7 +563,8 @@ def _dom(tmp_path: Path, url: str) -> str:
 @needs_chromium
 def test_in_chromium_the_index_lists_the_sequences_and_a_screenshot_is_taken(site, tmp_path):
     dom = _parse(_dom(tmp_path, (site.out / "index.html").as_uri()))
-    names = [r["sequence"][0] for r in _records(dom.tables["sequences"])]
+    names = [r["sequence"][0] for table in ("sequences", "empty-sequences")
+             for r in _records(dom.tables[table])]
     assert set(get_registry().names("sequences")) <= set(names) and "tiny-3" in names
     shot = tmp_path / "index.png"
     done = _chromium(tmp_path, f"--screenshot={shot}", "--window-size=1200,900",
@@ -568,7 +595,7 @@ def test_in_chromium_a_run_page_shows_its_heatmaps_and_plots(site, tmp_path):
     assert (hsv[..., 1] > 120).mean() > 0.01
 
 
-def _ap_order(dom: str, table: str = f"{STANDARD_TRACK}-mae") -> list[float]:
+def _ap_order(dom: str, table: str = _table(STANDARD_TRACK)) -> list[float]:
     return [float(r["ap"][1]) for r in _records(_parse(dom).tables[table])]
 
 
@@ -579,9 +606,9 @@ def test_in_chromium_sort_on_load_from_the_address(site, tmp_path):
     assert len(built) == 3 and built == sorted(built)  # built ascending by AP
     desc = _ap_order(_dom(tmp_path, url + "?sort=ap:desc"))
     assert desc == sorted(built, reverse=True)
-    dom = _dom(tmp_path, url + "?sort=threads:desc")
-    threads = [r["threads"][0] for r in _records(_parse(dom).tables[f"{STANDARD_TRACK}-mae"])]
-    assert threads[0] == "2" and 'aria-sort="descending"' in dom
+    dom = _dom(tmp_path, url + "?sort=n:desc")
+    seeds = [r["n"][0] for r in _records(_parse(dom).tables[_table(STANDARD_TRACK)])]
+    assert seeds[0] == "2" and 'aria-sort="descending"' in dom
 
 
 @needs_chromium
@@ -618,6 +645,8 @@ class _DevTools:
         os.close(to_child_r)
         os.close(from_child_w)
         self._buffer, self._id, self.session = b"", 0, None
+        #: the protocol's events received so far (console messages, exceptions, log entries)
+        self.events: list[dict] = []
 
     def send(self, method: str, params: dict | None = None, timeout: float = 60) -> dict:
         self._id += 1
@@ -637,18 +666,35 @@ class _DevTools:
             if reply.get("id") == self._id:
                 assert "error" not in reply, reply
                 return reply.get("result", {})
+            if "method" in reply:
+                self.events.append(reply)
 
     def open(self, url: str) -> None:
         target = self.send("Target.createTarget", {"url": "about:blank"})["targetId"]
         self.session = self.send("Target.attachToTarget",
                                  {"targetId": target, "flatten": True})["sessionId"]
-        self.send("Page.enable")
+        for domain in ("Page", "Runtime", "Log"):  # Runtime, Log: console errors as events
+            self.send(f"{domain}.enable")
         self.send("Page.navigate", {"url": url})
         for _ in range(200):
             if self.eval("document.readyState") == "complete":
                 return
             time.sleep(0.05)
         raise AssertionError(f"{url} did not load")
+
+    def errors(self) -> list[str]:
+        """The console errors, uncaught exceptions and error log entries (e.g. a file that did
+        not load) received so far."""
+        out = []
+        for event in self.events:
+            params = event.get("params", {})
+            if event["method"] == "Runtime.exceptionThrown":
+                out.append(str(params.get("exceptionDetails", {}).get("exception", params)))
+            elif event["method"] == "Runtime.consoleAPICalled" and params.get("type") == "error":
+                out.append(" ".join(str(a.get("value", a)) for a in params.get("args", [])))
+            elif event["method"] == "Log.entryAdded" and params["entry"].get("level") == "error":
+                out.append(f"{params['entry'].get('text')} {params['entry'].get('url', '')}")
+        return out
 
     def eval(self, expression: str):
         result = self.send("Runtime.evaluate", {"expression": expression,
@@ -684,9 +730,9 @@ def test_in_chromium_clicking_a_header_reorders_the_rows(site, tmp_path):
     browser = _DevTools(tmp_path)
     try:
         browser.open((site.out / "sequences" / "tiny-3.html").as_uri())
-        table = f"#{STANDARD_TRACK}-mae"
+        table = f"#{_table(STANDARD_TRACK)}"
         read = ("[...document.querySelectorAll('" + table + " tbody tr')].map(r => "
-                "[r.cells[1].textContent, r.cells[3].textContent.trim(), "
+                "[r.cells[1].dataset.sort, r.cells[3].textContent.trim(), "
                 "parseFloat(r.cells[4].dataset.sort)])")
         built = browser.eval(read)
         assert [ap for _, _, ap in built] == sorted(ap for _, _, ap in built)
@@ -696,9 +742,9 @@ def test_in_chromium_clicking_a_header_reorders_the_rows(site, tmp_path):
         assert [ap for _, _, ap in after] == sorted((ap for _, _, ap in built), reverse=True)
         assert browser.eval(f"document.querySelector(\"{table} th[data-key='ap']\")"
                             ".getAttribute('aria-sort')") == "descending"
-        browser.click(f"{table} th[data-key='strategy']")
-        strategies = [s for s, _, _ in browser.eval(read)]
-        assert strategies == sorted(strategies)
+        browser.click(f"{table} th[data-key='method']")
+        methods = [s for s, _, _ in browser.eval(read)]
+        assert methods == sorted(methods)
         # the Forgetting column sorts numerically, not as text ("-20.5" vs "-3.1")
         browser.click(f"{table} th[data-key='af']")
         af = browser.eval("[...document.querySelectorAll('" + table + " tbody tr')]"

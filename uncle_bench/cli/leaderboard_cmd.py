@@ -41,6 +41,10 @@ def build(
     tables: str = typer.Option("site", "--tables",
                                help="site | paper: the sequence pages' tables (paper: the "
                                "paper's layout, uncle_bench.reporting.paper_table)"),
+    verified: Optional[Path] = typer.Option(None, "--verified",
+                                            help="text file of bundle content hashes that "
+                                            "verify-bundle --rerun reproduced, one a line: "
+                                            "their smoke runs are marked 'verified by rerun'"),
 ) -> None:
     """Write a static site (no network needed to view it): an index of the sequences, a page
     per sequence with sortable tables per track, and a page per run with its a_j^k heatmap,
@@ -60,7 +64,7 @@ def build(
     options = DepthMapOptions(workdir, samples) if depth_maps and workdir is not None else None
     try:
         summary = build_leaderboard(out, db=db, bundles=bundles, depth_maps=options,
-                                    tables=tables, skip_rejected=True)
+                                    tables=tables, skip_rejected=True, verified=verified)
     except LeaderboardError as exc:
         fail(str(exc))
     for note in summary.notes:

@@ -2,8 +2,16 @@
 
 * :mod:`.data`: the runs to show (from a results database and/or submission bundles), which runs
   are seeds of one entry (:func:`comparability_key`) and which track a run is on.
-* :mod:`.ranking`: the sortable tables (the site's own, or the paper tables).
-* :mod:`.svg`: the pictures (heatmap, line plots), drawn as SVG here.
+* :mod:`.setups`: one setup (preset, protocol, harness major version) per ranking table; the
+  reference setup each sequence page leads with; ``smoke`` is never ranked.
+* :mod:`.entries`: the rows of a ranking (one per comparability key, a seed once), their
+  labels, and "did not learn" (:mod:`uncle_bench.evaluation.stage_check`).
+* :mod:`.ranking`: the sortable tables (ranks and intervals from
+  :mod:`uncle_bench.evaluation.ranking`, or the paper tables).
+* :mod:`.sections`: a sequence page's sections per setup and track; the index's leader.
+* :mod:`.figures`: Figure 1 across methods and the stability-plasticity scatter.
+* :mod:`.submissions`: badges, bundle links and the "verified by rerun" record.
+* :mod:`.svg`, :mod:`.scatter`: the pictures (heatmap, line plots, scatter), drawn as SVG here.
 * :mod:`.build`: the pages, from the jinja2 templates in ``uncle_bench_leaderboard``.
 * :mod:`.depth_maps`: predicted depth maps per stage from the checkpoints (optional).
 
@@ -101,18 +109,26 @@ def collect_runs(db: str | None = None, bundles: str | Path | None = None, *,
 def build_leaderboard(out: str | Path, *, db: str | None = None,
                       bundles: str | Path | None = None, registry: Registries | None = None,
                       depth_maps: DepthMapOptions | None = None,
-                      tables: str = "site", skip_rejected: bool = False) -> SiteSummary:
+                      tables: str = "site", verified: str | Path | None = None,
+                      skip_rejected: bool = False) -> SiteSummary:
     """:func:`collect_runs` then :func:`build_site`: what ``uncle-bench leaderboard build`` does.
-    With ``skip_rejected``, a bundle that is refused does not stop the build: it is left out, the
-    rest is built, and ``summary.skipped`` names it (``bundle PATH: REASON``); without, it raises
+    ``verified`` is the record of bundles ``verify-bundle --rerun`` reproduced
+    (:func:`~uncle_bench.reporting.site.submissions.load_verified`). With ``skip_rejected``, a
+    bundle that is refused does not stop the build: it is left out, the rest is built, and
+    ``summary.skipped`` names it (``bundle PATH: REASON``); without, it raises
     :class:`LeaderboardError` naming it."""
+    from uncle_bench.reporting.site.submissions import index_bundles, load_verified
+
     if registry is None:
         from uncle_bench.core.loader import get_registry
 
         registry = get_registry()
+    hashes = load_verified(verified) if verified is not None else frozenset()
     rejected: list[tuple[Path, str]] | None = [] if skip_rejected else None
     runs, sources, notes = collect_runs(db, bundles, registry=registry, rejected=rejected)
     summary = build_site(out, runs, registry=registry, depth_maps=depth_maps, sources=sources,
-                         notes=notes, tables=tables)
+                         notes=notes, tables=tables,
+                         bundle_files=None if bundles is None else index_bundles(bundles, runs),
+                         verified=hashes)
     summary.skipped = [f"bundle {path}: {reason}" for path, reason in rejected or []]
     return summary

@@ -2,12 +2,14 @@
 
 Layout of ``OUT``::
 
-    index.html                  every registered sequence (and any other with results)
-    sequences/NAME.html         the sortable tables of one sequence, per track; its runs
+    index.html                  the sequences with results (leader, methods), the others folded
+    sequences/NAME.html         one section per setup (reference first): per track the ranking
+                                tables, Figure 1 across methods, AF against AP; its runs
     runs/RUN_ID.html            one run: heatmaps, error progression, losses, provenance
     runs/RUN_ID.csv             its long rows (as ``uncle-bench report --run RUN_ID``)
     runs/RUN_ID.losses.csv      its logged loss terms
     runs/RUN_ID/depth/*.png     predicted depth maps per stage (``depth_maps=``)
+    bundles/NAME.json           a copy of each submission bundle a shown run came from
     static/site.css, sort.js    the only assets; nothing is fetched from the network
 
 Templates are ``uncle_bench_leaderboard.resource("templates", "site", ...)``, assets
@@ -20,7 +22,7 @@ import math
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import jinja2
 import uncle_bench_leaderboard
@@ -35,15 +37,30 @@ from uncle_bench.reporting.site.data import (
     LeaderboardError,
     SiteRun,
     config_text,
+    data_digest,
     page_name,
 )
+from uncle_bench.reporting.site.entries import not_learned, not_learned_stages
+from uncle_bench.reporting.site.figures import stage_ticks
 from uncle_bench.reporting.site.ranking import (
     Cell,
     Column,
     Table,
     entry_tables,
-    paper_tables_html,
     runs_table,
+    submission_parts,
+)
+from uncle_bench.reporting.site.reported_view import (
+    REPORTED_LABEL,
+    reported_labels,
+    reported_tables,
+)
+from uncle_bench.reporting.site.sections import leader, sequence_sections
+from uncle_bench.reporting.site.setups import setup_of
+from uncle_bench.reporting.site.submissions import (
+    BundleFile,
+    copy_bundles,
+    submission_of,
 )
 from uncle_bench.reporting.tables import long_table, summary_table
 
@@ -125,10 +142,6 @@ def _sequences(runs: Sequence[SiteRun], registry: Registries) -> list[tuple[str,
 # --------------------------------------------------------------------------------------------
 
 
-def _stage_labels(datasets: list[str]) -> list[tuple[float, str]]:
-    return [(0, "untrained")] + [(k, f"{k}: {d}") for k, d in enumerate(datasets, start=1)]
-
-
 def _progression(run: SiteRun, spec) -> str:
     """Paper Figure 1: the error on each dataset after each stage (column 0: untrained)."""
     matrix = run.matrix(spec.name)
@@ -136,8 +149,8 @@ def _progression(run: SiteRun, spec) -> str:
     series = [svg.Series(d, list(range(len(datasets) + 1)), [float(v) for v in matrix[:, j]])
               for j, d in enumerate(datasets)]
     return svg.line_plot(series, title=f"{spec.label}: error on each dataset after each stage",
-                         y_label=f"{spec.label} ({spec.unit})", x_label="model",
-                         x_ticks=_stage_labels(datasets), log_y=False, markers=True,
+                         y_label=f"{spec.label} ({spec.unit})", x_label="",
+                         x_ticks=stage_ticks(datasets), log_y=False, markers=True,
                          element_id=f"progression-{spec.name}", css_class="plot progression")
 
 
@@ -236,22 +249,26 @@ def _provenance(run: SiteRun, sequence_href: str) -> list[tuple[str, Any, str | 
         ("datasets", " → ".join(run.datasets), None),
         ("seed", r.get("seed"), None),
         ("preset", r.get("preset") or "none", None),
+        ("setup", setup_of(run).title, None),
         ("harness version", r.get("harness_version"), None),
         ("torch version", r.get("torch_version"), None),
         ("evaluation protocol version", r.get("protocol_version") or "unknown", None),
         ("device", r.get("device"), None),
         ("threads", threads if threads is not None else "unknown", None),
         ("config hash", r.get("config_hash"), None),
+        ("data fingerprint", data_digest(run) or "not recorded", None),
         ("created", r.get("created_at"), None),
         ("finished", r.get("finished_at") or "–", None),
         ("wall time", "unknown" if wall is None else f"{wall:.1f} s ({_hms(wall)})", None),
         ("compute cost", "unknown" if cost is None
          else f"{cost:.1f} CPU-seconds (wall time × {threads} threads)", None),
     ]
-    submission = r.get("submission")
-    if isinstance(submission, dict):
-        rows.insert(3, ("submitted by", f"{submission.get('distribution')} "
-                        f"{submission.get('version')}", None))
+    sub = run.submission
+    if sub is not None:
+        rows.insert(3, ("submitted by", sub.badge, None))
+        rows.insert(4, ("bundle", sub.bundle, f"../{sub.href}" if sub.href else None))
+        rows.insert(5, ("verified by rerun", "yes: verify-bundle --rerun reproduced it exactly"
+                        if sub.verified else "no", None))
     return [(k, "" if v is None else str(v), href) for k, v, href in rows]
 
 
@@ -271,7 +288,9 @@ def _run_page(env, run: SiteRun, out: Path, depth: DepthMapOptions | None,
     specs = list(METRIC_SPECS)
     heatmaps = [svg.heatmap(run.matrix(s.name), run.datasets,
                             title=f"{s.label}: a_j^k", unit=s.unit, fmt=s.fmt,
-                            element_id=f"heatmap-{s.name}") for s in specs] if run.rows else []
+                            element_id=f"heatmap-{s.name}",
+                            not_learned=not_learned_stages(run, s.name))
+                for s in specs] if run.rows else []
     progression = [_progression(run, s) for s in specs] if run.rows else []
     loss_svg, saturation_svg = _loss_plots(run)
     depth_maps = None
@@ -298,6 +317,7 @@ def _run_page(env, run: SiteRun, out: Path, depth: DepthMapOptions | None,
         progression=progression, loss_svg=loss_svg, saturation_svg=saturation_svg,
         csv=f"{name}.csv", losses_csv=losses_csv, depth_maps=depth_maps,
         missing=run.missing() if run.rows else [], identity_track=run.track == IDENTITY_TRACK,
+        warnings=not_learned(run), badges=submission_parts(run),
         version=uncle_bench.__version__,
     ), encoding="utf-8")
     summary.pages.append(page)
@@ -313,18 +333,14 @@ def _sequence_page(env, name: str, datasets: list[str], registered: bool,
                    runs: Sequence[SiteRun], out: Path, table_builder: TableBuilder,
                    tables: str, summary: SiteSummary) -> Path:
     mine = [r for r in runs if r.sequence == name]
-    tracks = []
-    for track, title in TRACKS.items():
-        count = sum(1 for r in mine if r.track == track and r.complete)
-        html = paper_tables_html(mine, name, track) if tables == "paper" else None
-        drawn = table_builder(mine, name, track) if html is None else []
-        tracks.append({"id": track, "title": title, "tables": drawn, "html": html,
-                       "complete": count})
+    sections = sequence_sections(mine, name, datasets, table_builder=table_builder,
+                                 tables=tables)
     page = out / "sequences" / f"{page_name(name)}.html"
     page.parent.mkdir(parents=True, exist_ok=True)
     page.write_text(env.get_template("sequence.html.j2").render(
         root="../", title=f"Sequence {name}", name=name, datasets=datasets,
-        kind=_sequence_kind(name, registered), tracks=tracks,
+        kind=_sequence_kind(name, registered), sections=sections,
+        reported=reported_tables(name), reported_label=REPORTED_LABEL,
         runs=runs_table(mine, "runs") if mine else None,
         complete=sum(1 for r in mine if r.complete), total=len(mine),
         version=uncle_bench.__version__,
@@ -333,27 +349,47 @@ def _sequence_page(env, name: str, datasets: list[str], registered: bool,
     return page
 
 
-def _index_table(sequences, runs: Sequence[SiteRun]) -> Table:
-    columns = [Column("sequence", "Sequence"), Column("kind", "Kind"),
-               Column("datasets", "Datasets"),
-               Column("complete", "Complete runs", True, "runs with status complete and every "
-                      "a_j^k"),
-               Column("identity", "of which dataset-identity track", True),
-               Column("all", "All runs", True, "including running, failed, interrupted")]
-    table = Table(id="sequences", caption="Sequences", columns=columns)
+_INDEX_COLUMNS = [
+    Column("sequence", "Sequence"), Column("kind", "Kind"), Column("datasets", "Datasets"),
+    Column("leader", "Leader", False, "the entry ranked 1 alone by Average Performance (MAE) "
+           "in the sequence's reference setup, standard track"),
+    Column("methods", "Methods", True, "model + strategy pairs with a complete run"),
+    Column("complete", "Complete", True, "runs with status complete and every a_j^k"),
+    Column("identity", "Identity track", True, "complete runs on the dataset-identity track"),
+    Column("all", "All runs", True, "including running, failed, interrupted"),
+    Column("reported", "Paper tables", False, "the tables the paper reports for this sequence, "
+           "shown on its page apart from the measured results"),
+]
+
+
+def _index_tables(sequences, runs: Sequence[SiteRun]) -> tuple[Table, Table]:
+    """The sequences with runs (leader, methods, counts) and those without any."""
+    table = Table(id="sequences", caption="Sequences with results", columns=list(_INDEX_COLUMNS))
+    empty = Table(id="empty-sequences", caption="Registered sequences without results",
+                  columns=_INDEX_COLUMNS[:3] + _INDEX_COLUMNS[-1:])
     for name, datasets, registered in sequences:
         mine = [r for r in runs if r.sequence == name]
+        kind = _sequence_kind(name, registered)
+        first = [Cell(name, name, href=f"sequences/{page_name(name)}.html"), Cell(kind, kind),
+                 Cell(" → ".join(datasets), " ".join(datasets))]
+        labels = " ".join(reported_labels(name))
+        paper = Cell(labels or "–", labels,
+                     href=f"sequences/{page_name(name)}.html#reported" if labels else None)
+        if not mine:
+            empty.rows.append(first + [paper])
+            continue
         complete = [r for r in mine if r.complete]
         identity = sum(1 for r in complete if r.track == IDENTITY_TRACK)
-        table.rows.append([
-            Cell(name, name, href=f"sequences/{page_name(name)}.html"),
-            Cell(_sequence_kind(name, registered), _sequence_kind(name, registered)),
-            Cell(" → ".join(datasets), " ".join(datasets)),
+        best = leader(mine, name)
+        table.rows.append(first + [
+            Cell(best.text, best.text),
+            Cell(str(best.methods), best.methods),
             Cell(str(len(complete)), len(complete)),
             Cell(str(identity), identity),
             Cell(str(len(mine)), len(mine)),
+            paper,
         ])
-    return table
+    return table, empty
 
 
 #: the file that marks a folder as a site this module wrote (so a rebuild may replace it)
@@ -370,7 +406,7 @@ def _prepare_out(out: Path) -> None:
         raise LeaderboardError(f"--out {out}: the folder is not empty and not an uncle-bench "
                                "site; choose a new or empty folder")
     out.mkdir(parents=True, exist_ok=True)
-    for stale in ("runs", "sequences", "static"):
+    for stale in ("runs", "sequences", "static", "bundles"):
         if (out / stale).is_dir():
             shutil.rmtree(out / stale)
     (out / MARKER).write_text(f"uncle-bench {uncle_bench.__version__} leaderboard\n")
@@ -379,7 +415,9 @@ def _prepare_out(out: Path) -> None:
 def build_site(out: str | Path, runs: Sequence[SiteRun], *, registry: Registries | None = None,
                depth_maps: DepthMapOptions | None = None,
                table_builder: TableBuilder = entry_tables, tables: str = "site",
-               sources: Sequence[str] = (), notes: Sequence[str] = ()) -> SiteSummary:
+               sources: Sequence[str] = (), notes: Sequence[str] = (),
+               bundle_files: Mapping[str, BundleFile] | None = None,
+               verified: frozenset[str] = frozenset()) -> SiteSummary:
     """Write the whole site under ``out`` (created; files of an earlier build are overwritten).
 
     :param runs: the runs to show (:func:`~uncle_bench.reporting.site.data.runs_from_store`,
@@ -392,6 +430,11 @@ def build_site(out: str | Path, runs: Sequence[SiteRun], *, registry: Registries
         ``table_builder`` where the paper-tables module is not installed.
     :param sources: what the runs were read from, for the footer (no URLs with passwords).
     :param notes: lines shown on the index (e.g. duplicate runs left out).
+    :param bundle_files: the bundle file of each bundle run
+        (:func:`~uncle_bench.reporting.site.submissions.index_bundles`): its badge links to a
+        copy of it under ``bundles/``.
+    :param verified: content hashes of bundles ``verify-bundle --rerun`` reproduced
+        (:func:`~uncle_bench.reporting.site.submissions.load_verified`).
     """
     if registry is None:
         from uncle_bench.core.loader import get_registry
@@ -405,14 +448,18 @@ def build_site(out: str | Path, runs: Sequence[SiteRun], *, registry: Registries
     env = _environment()
     _copy_static(out)
     for run in runs:
+        run.submission = submission_of(run, bundle_files, verified)
+    copy_bundles(bundle_files or {}, list(runs), out)
+    for run in runs:
         _run_page(env, run, out, depth_maps, registry, summary)
     sequences = _sequences(runs, registry)
     for name, datasets, registered in sequences:
         _sequence_page(env, name, datasets, registered, runs, out, table_builder, tables,
                        summary)
     index = out / "index.html"
+    table, empty = _index_tables(sequences, runs)
     index.write_text(env.get_template("index.html.j2").render(
-        root="", title="uncle-bench leaderboard", table=_index_table(sequences, runs),
+        root="", title="uncle-bench leaderboard", table=table, empty=empty,
         runs=len(runs), complete=sum(1 for r in runs if r.complete), sources=list(sources),
         notes=list(notes), protocol=PROTOCOL_VERSION, version=uncle_bench.__version__,
         depth_maps=depth_maps is not None,

@@ -3,10 +3,12 @@
 A :class:`SiteRun` is one run with everything its page needs: the run row (provenance), its long
 result rows, its stages and its logged losses. :func:`comparability_key` says which runs may be
 averaged over seeds: only runs of the same model, strategy and sequence that also agree on the
-harness version, the evaluation protocol version, the preset, the thread count, the dataset
-fingerprints and the rest of the configuration (everything but the seed, the device and the data
-roots). :func:`track_of` puts a run on the standard track or, when its strategy uses the dataset
-identity at test time (``CLStrategy.uses_dataset_identity``), on the dataset-identity track.
+harness version, the evaluation protocol version, the preset, the thread count, the device, the
+dataset fingerprints and the rest of the configuration (everything but the seed and the data
+roots). :func:`data_digest` is the data's short fingerprint, the same 12 hex characters as
+``uncle-bench report`` prints (:class:`uncle_bench.reporting.paper_table.Setup`).
+:func:`track_of` puts a run on the standard track or, when its strategy uses the dataset identity
+at test time (``CLStrategy.uses_dataset_identity``), on the dataset-identity track.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from typing import Any, Iterable, Mapping
 
 from uncle_bench.core.registry import PluginError, Registries
 from uncle_bench.evaluation.specs import METRICS
+from uncle_bench.reporting.paper_table import Setup as PaperSetup
 from uncle_bench.reporting.tables import missing_cells
 from uncle_bench.results.bundle_schema import MAX_DEPTH, json_depth
 from uncle_bench.results.matrix import datasets_of, result_matrix
@@ -34,6 +37,7 @@ __all__ = [
     "LeaderboardError",
     "SiteRun",
     "comparability_key",
+    "data_digest",
     "track_of",
     "runs_from_store",
     "runs_from_bundles",
@@ -64,6 +68,9 @@ class SiteRun:
     #: where it came from: ``"database"`` or ``"bundle FILE"``
     source: str = "database"
     track: str = STANDARD_TRACK
+    #: how the site marks a run from a bundle (a :class:`~.submissions.Submission`; set by
+    #: :func:`~.build.build_site`), ``None`` for a run from the database
+    submission: Any = None
 
     @property
     def id(self) -> str:
@@ -115,10 +122,16 @@ def _short_hash(obj: Any) -> str:
     return hashlib.sha256(blob).hexdigest()[:10]
 
 
+def data_digest(run: SiteRun) -> str | None:
+    """12 hex characters of the run's datasets and their content fingerprints, as ``uncle-bench
+    report`` shows them (``data 1a2b3c4d5e6f``); ``None`` when no fingerprints are stored."""
+    return PaperSetup.of(run.summary_run).data
+
+
 def setup_identity(config: Mapping[str, Any] | None) -> dict[str, Any]:
-    """A run's configuration without what may differ between the seeds of one entry: the seed,
-    the device, the thread count (a key of its own) and where the data lie (``root``; the data's
-    content is in the fingerprints)."""
+    """A run's configuration without what may differ between the seeds of one entry (the seed)
+    or is a key of its own (the device, the thread count), and without where the data lie
+    (``root``; the data's content is in the fingerprints)."""
     data = copy.deepcopy(dict(config or {}))
     for key in ("seed", "device", "num_threads"):
         data.pop(key, None)
@@ -129,22 +142,20 @@ def setup_identity(config: Mapping[str, Any] | None) -> dict[str, Any]:
     return data
 
 
-#: the parts of :func:`comparability_key` besides model, strategy and sequence, with their labels
-KEY_FIELDS = (("harness", "harness"), ("protocol", "protocol"), ("preset", "preset"),
-              ("threads", "threads"), ("data", "data"), ("setup", "setup"))
+#: the parts of :func:`comparability_key` after model, strategy, sequence and track
+KEY_FIELDS = ("harness", "protocol", "preset", "threads", "device", "data", "setup")
 
 
 def comparability_key(run: SiteRun) -> tuple:
     """Runs with equal keys are seeds of one leaderboard entry; any other difference (harness or
-    protocol version, preset, thread count, dataset fingerprints, configuration) keeps them
-    apart. ``(model, strategy, sequence, track, harness, protocol, preset, threads, data, setup)``."""
+    protocol version, preset, thread count, device, dataset fingerprints, configuration) keeps
+    them apart. ``(model, strategy, sequence, track, harness, protocol, preset, threads, device,
+    data, setup)``."""
     r = run.run
-    fingerprints = r.get("data_fingerprints")
     return (
         r.get("model"), r.get("strategy"), run.sequence, run.track,
         r.get("harness_version"), r.get("protocol_version"), r.get("preset"),
-        r.get("num_threads"),
-        _short_hash(fingerprints) if fingerprints else None,
+        r.get("num_threads"), r.get("device"), data_digest(run),
         _short_hash(setup_identity(r.get("config"))),
     )
 

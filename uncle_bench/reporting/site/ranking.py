@@ -1,10 +1,15 @@
 """The sortable tables of the site, as data (columns and cells) the templates draw.
 
-:func:`entry_tables` is the leaderboard of one sequence and track: a table per error metric, a
-row per entry (model x strategy x everything that keeps runs apart, see
-:func:`~uncle_bench.reporting.site.data.comparability_key`), Average Forgetting, Average
-Performance and SPTO as mean ± sd over the entry's complete runs (seeds), from
-:func:`uncle_bench.reporting.tables.seed_table`.
+:func:`entry_tables` is the ranking of one setup (:mod:`.setups`) and track on one sequence: a
+table per error metric, a row per entry (:mod:`.entries`), Average Forgetting, Average
+Performance and SPTO as the mean and 95 % bootstrap interval over the entry's seeds, and a rank
+column: the rank interval of the table's Average Performance from paired comparisons over
+common seeds. Means, intervals, ranks and the bold cells all come from
+:func:`uncle_bench.evaluation.ranking.rank_entries` and :func:`~uncle_bench.evaluation.ranking.
+best_entries`; nothing is computed here. Rows with fewer than three seeds are listed, unranked
+("needs >= 3 seeds"); a setup that is never ranked (the ``smoke`` preset) lists every row
+unranked. What the rows share (versions, preset, threads, device, data) is one line under the
+table; what tells rows apart is in the row's label.
 
 The switch to the paper tables: ``build_site(..., tables="paper")`` (``leaderboard build --tables
 paper``) draws each track with :func:`paper_tables_html` (``uncle_bench.reporting.paper_table``
@@ -16,14 +21,32 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Sequence
 
-from uncle_bench.evaluation.specs import METRIC_SPECS
-from uncle_bench.reporting.site.data import SiteRun, comparability_key, page_name
-from uncle_bench.reporting.tables import seed_table
+from uncle_bench.evaluation.cl_metrics import average_performance
+from uncle_bench.evaluation.ranking import EntryRank, best_entries, rank_entries
+from uncle_bench.evaluation.specs import METRIC_SPECS, MetricSpec
+from uncle_bench.reporting.site.data import SiteRun, page_name
+from uncle_bench.reporting.site.entries import (
+    Entry,
+    group_entries,
+    not_learned,
+    not_learned_stages,
+    row_labels,
+    threads_text,
+)
+from uncle_bench.reporting.site.setups import setup_of
 
-__all__ = ["Column", "Cell", "Table", "entry_tables", "runs_table", "paper_tables_html",
-           "group_entries"]
+__all__ = ["Column", "Cell", "Part", "Table", "CL_COLUMNS", "RANK_BY", "entry_tables",
+           "rank_table", "runs_table", "paper_tables_html"]
+
+#: the CL metrics of a ranking table: key -> (column key, label, format, unit); ``None``: the
+#: error metric's own format or unit
+CL_COLUMNS = {"average_forgetting_pct": ("af", "AF", ".2f", "%"),
+              "average_performance": ("ap", "AP", None, None),
+              "spto": ("spto", "SPTO", None, None)}
+#: the CL metric the rank column ranks by
+RANK_BY = "average_performance"
 
 
 @dataclass
@@ -35,6 +58,16 @@ class Column:
 
 
 @dataclass
+class Part:
+    """A piece of a cell drawn after its text: a link or a badge."""
+
+    text: str
+    href: str | None = None
+    css: str = ""
+    title: str = ""
+
+
+@dataclass
 class Cell:
     text: str
     #: what sorting compares (a number for numeric columns; ``None`` sorts last)
@@ -42,6 +75,7 @@ class Cell:
     href: str | None = None
     title: str = ""
     css: str = ""
+    parts: list[Part] = field(default_factory=list)
 
 
 @dataclass
@@ -51,144 +85,185 @@ class Table:
     columns: list[Column]
     rows: list[list[Cell]] = field(default_factory=list)
     note: str = ""
+    #: one compact line under the table: what every row shares
+    meta: str = ""
 
 
-def _mean_sd(mean: float, sd: float, n: int, fmt: str) -> Cell:
-    if n == 0 or not math.isfinite(mean):
-        return Cell("–", None, title="no complete run")
-    if n == 1 or not math.isfinite(sd):
-        return Cell(format(mean, fmt), mean, title="one seed: no sd")
-    return Cell(f"{format(mean, fmt)} ± {format(sd, fmt)}", mean, title=f"mean ± sd over {n} seeds")
+def _run_href(run: SiteRun) -> str:
+    return f"../runs/{page_name(run.id)}.html"
 
 
-def group_entries(runs: Sequence[SiteRun]) -> dict[tuple, list[SiteRun]]:
-    """Complete runs by :func:`comparability_key`, in the order first seen."""
-    out: dict[tuple, list[SiteRun]] = {}
-    for run in runs:
-        if run.complete:
-            out.setdefault(comparability_key(run), []).append(run)
-    return out
+def _interval_cell(rank: EntryRank, fmt: str, bold: bool) -> Cell:
+    if rank.n == 0 or not math.isfinite(rank.mean):
+        return Cell("–", None, title="no value")
+    text = format(rank.mean, fmt)
+    if rank.n >= 2 and math.isfinite(rank.low):
+        text += f" [{format(rank.low, fmt)}, {format(rank.high, fmt)}]"
+        title = f"mean and 95 % bootstrap interval over {rank.n} seeds"
+    else:
+        title = "one seed: no interval"
+    return Cell(text, rank.mean, title=title, css="best" if bold else "")
 
 
-_ENTRY_COLUMNS = [
-    Column("model", "Model"),
-    Column("strategy", "Strategy"),
-    Column("seeds", "Seeds", True, "complete runs averaged"),
-    Column("af", "AF (%)", True, "Average Forgetting: mean relative growth of the error on "
-           "earlier datasets, in percent (lower is better)"),
-    Column("ap", "AP", True, "Average Performance: mean error over every (stage, seen dataset) "
-           "pair (lower is better)"),
-    Column("spto", "SPTO", True, "Stability-Plasticity Trade-off: harmonic mean of the final and "
-           "just-trained errors (lower is better)"),
-    Column("harness", "Harness", False, "uncle-bench version"),
-    Column("protocol", "Protocol", False, "evaluation protocol version"),
-    Column("preset", "Preset"),
-    Column("threads", "Threads", True, "torch threads"),
-    Column("data", "Data", False, "hash of the dataset fingerprints"),
-    Column("setup", "Setup", False, "hash of the configuration without seed, device and data roots"),
-    Column("runs", "Runs", False, "the runs averaged"),
-]
+def submission_parts(run: SiteRun) -> list[Part]:
+    """The badge of a run from a bundle: its distribution and version, linked to the bundle,
+    and "verified by rerun" where the bundle was reproduced."""
+    sub = run.submission
+    if sub is None:
+        return []
+    href = f"../{sub.href}" if sub.href else None
+    parts = [Part(sub.badge, href, "badge submission", f"submitted in bundle {sub.bundle}")]
+    if sub.verified:
+        parts.append(Part("verified by rerun", None, "badge verified",
+                          "verify-bundle --rerun reproduced this bundle's smoke runs exactly"))
+    return parts
 
 
-def entry_tables(runs: Sequence[SiteRun], sequence: str, track: str, *,
-                 run_href=lambda run: f"../runs/{page_name(run.id)}.html") -> list[Table]:
-    """One table per metric for the runs of ``sequence`` on ``track``; entries whose runs differ
-    in harness or protocol version, preset, threads, data or configuration are separate rows."""
+def _method_cell(entry: Entry, label: str) -> Cell:
+    parts: list[Part] = []
+    seen = set()
+    for run in entry.runs:
+        for part in submission_parts(run):
+            if part.text not in seen:
+                seen.add(part.text)
+                parts.append(part)
+    failed = [f"seed {run.run.get('seed')}: {line}" for run in entry.runs
+              for line in not_learned(run) if not_learned_stages(run)]
+    if failed:
+        parts.append(Part("did not learn", None, "badge warn", "; ".join(failed)))
+    text = entry.name + (f" ({label})" if label else "")
+    return Cell(text, text, parts=parts)
+
+
+def _meta(entries: Sequence[Entry]) -> str:
+    """What the rows share, in one line: ``harness 0.1.0 · protocol 1 · preset quick · 2
+    threads · device cpu (x86_64, 2 threads) · data 9fb895b49aa1``."""
+    shown = (("harness", "harness {}"), ("protocol", "protocol {}"), ("preset", "preset {}"),
+             ("threads", "{}"), ("device", "device {}"), ("data", "data {}"))
+    parts = []
+    for name, form in shown:
+        values = {e.fields[name] for e in entries}
+        if len(values) > 1:
+            parts.append(form.format("per row") if name != "threads" else "threads per row")
+            continue
+        (value,) = values
+        if name == "threads":
+            parts.append(threads_text(value))
+        else:
+            parts.append(form.format("none" if value is None and name == "preset"
+                                     else "?" if value is None else value))
+    return " · ".join(parts)
+
+
+def rank_table(entries: Sequence[Entry], spec: MetricSpec, table_id: str, *,
+               ranked: bool = True, unranked_reason: str = "") -> Table:
+    """One metric's ranking table of ``entries`` (all of one setup and track)."""
+    columns = [
+        Column("rank", "Rank", True, "rank interval of the Average Performance from paired "
+               "comparisons over common seeds (two rows share a rank unless the 95 % interval "
+               "of their paired difference excludes 0)"),
+        Column("method", "Method"),
+        Column("n", "n", True, "seeds (complete runs, one per seed)"),
+    ]
+    for column, label, _, unit in CL_COLUMNS.values():
+        columns.append(Column(column, f"{label} ({unit or spec.unit})", True,
+                              f"{label}: mean [95 % interval] over seeds; lower is better"))
+    columns.append(Column("runs", "Runs", False, "the runs, one per seed"))
+    table = Table(id=table_id, caption=f"{spec.label} ({spec.unit})", columns=columns)
+    if not entries:
+        return table
+    labels = row_labels(entries)
+    ranks = {key: rank_entries({i: e.scores(spec.name, key) for i, e in enumerate(entries)})
+             for key in CL_COLUMNS}
+    bold = {key: set(best_entries(r)) if ranked else set() for key, r in ranks.items()}
+    rows = []
+    for i, entry in enumerate(entries):
+        by = ranks[RANK_BY][i]
+        if not ranked:
+            rank = Cell("not ranked", None, title=unranked_reason, css="unranked")
+        elif by.ranked:
+            rank = Cell(by.rank_text, by.rank_lo, title=f"rank {by.rank_lo} to {by.rank_hi}")
+        else:
+            rank = Cell(by.reason, None, title=by.reason, css="unranked")
+        cells = [rank, _method_cell(entry, labels[id(entry)]), Cell(str(by.n), by.n)]
+        for key, (_, _, fmt, _) in CL_COLUMNS.items():
+            cells.append(_interval_cell(ranks[key][i], fmt or spec.fmt, i in bold[key]))
+        repeats = f"; {len(entry.repeats)} repeated seed(s) left out" if entry.repeats else ""
+        cells.append(Cell("", None, title=", ".join(r.id for r in entry.runs) + repeats,
+                          parts=[Part(f"s{r.run.get('seed')}", _run_href(r), "",
+                                      r.id) for r in entry.runs]))
+        order = (not (ranked and by.ranked), by.rank_lo or 0, by.rank_hi or 0,
+                 by.mean if math.isfinite(by.mean) else math.inf)
+        rows.append((order, cells))
+    table.rows = [cells for _, cells in sorted(rows, key=lambda r: r[0])]
+    table.meta = _meta(entries)
+    return table
+
+
+def entry_tables(runs: Sequence[SiteRun], sequence: str, track: str) -> list[Table]:
+    """One ranking table per metric for the complete runs of ``sequence`` on ``track`` in
+    ``runs`` (the runs of one setup); unranked when that setup is (:mod:`.setups`)."""
     mine = [r for r in runs if r.sequence == sequence and r.track == track]
-    groups = group_entries(mine)
-    tables = []
-    for spec in METRIC_SPECS:
-        columns = [
-            Column(c.key, f"{c.label} ({spec.unit})" if c.key in ("ap", "spto") else c.label,
-                   c.numeric, c.title)
-            for c in _ENTRY_COLUMNS
-        ]
-        table = Table(id=f"{track}-{spec.name}", caption=f"{spec.label} ({spec.unit})",
-                      columns=columns)
-        for key, members in groups.items():
-            rows = [row for run in members for row in run.rows]
-            seeds = seed_table(rows, [run.summary_run for run in members])
-            mine_metric = seeds[seeds["metric"] == spec.name]
-            if mine_metric.empty:
-                continue
-            rec: dict[str, Any] = mine_metric.iloc[0].to_dict()
-            _, _, _, _, harness, protocol, preset, threads, data, setup = key
-            n = int(rec["seeds"])
-            table.rows.append([
-                Cell(str(rec["model"]), str(rec["model"])),
-                Cell(str(rec["strategy"]), str(rec["strategy"])),
-                Cell(str(n), n),
-                _mean_sd(rec["average_forgetting_pct"], rec["average_forgetting_pct_sd"], n, ".2f"),
-                _mean_sd(rec["average_performance"], rec["average_performance_sd"], n, spec.fmt),
-                _mean_sd(rec["spto"], rec["spto_sd"], n, spec.fmt),
-                Cell(str(harness or "?"), str(harness or "")),
-                Cell(str(protocol or "?"), str(protocol or "")),
-                Cell(str(preset or "none"), str(preset or "")),
-                Cell(str(threads if threads is not None else "?"),
-                     threads if threads is not None else None),
-                Cell(str(data or "?"), str(data or "")),
-                Cell(str(setup), str(setup)),
-                Cell(" ".join(f"s{run.run.get('seed')}" for run in members), None,
-                     title=", ".join(run.id for run in members)),
-            ])
-            table.rows[-1][-1].href = run_href(members[0])
-        table.rows.sort(key=lambda cells: (cells[4].sort is None, cells[4].sort or 0.0))
-        tables.append(table)
-    return tables
+    entries = group_entries(mine)
+    setup = setup_of(mine[0]) if mine else None
+    ranked = setup.ranked if setup is not None else True
+    prefix = f"{setup.id}-" if setup is not None else ""
+    return [rank_table(entries, spec, f"{prefix}{track}-{spec.name}", ranked=ranked,
+                       unranked_reason=setup.unranked_reason if setup is not None else "")
+            for spec in METRIC_SPECS]
 
 
 _RUN_COLUMNS = [
     Column("run", "Run"),
-    Column("model", "Model"),
-    Column("strategy", "Strategy"),
+    Column("method", "Method"),
     Column("seed", "Seed", True),
     Column("status", "Status"),
-    Column("complete", "Complete matrix"),
-    Column("track", "Track"),
-    Column("preset", "Preset"),
-    Column("threads", "Threads", True),
-    Column("harness", "Harness"),
+    Column("complete", "Matrix", False, "every a_j^k (j <= k) of every metric"),
+    Column("learned", "Stages", False, "did each stage beat the untrained model and the "
+           "previous stage on its own dataset (MAE)?"),
+    Column("setup", "Setup", False, "preset, threads"),
     Column("mae_ap", "AP MAE", True, "Average Performance of MAE (mm) of this run"),
-    Column("wall", "Wall time (s)", True),
+    Column("wall", "Wall (s)", True),
     Column("source", "Source"),
 ]
 
 
-def runs_table(runs: Sequence[SiteRun], table_id: str, *,
-               run_href=lambda run: f"../runs/{page_name(run.id)}.html") -> Table:
+def runs_table(runs: Sequence[SiteRun], table_id: str) -> Table:
     """Every run (complete or not) with a link to its page."""
-    from uncle_bench.reporting.tables import summary_table
-
     table = Table(id=table_id, caption="All runs", columns=list(_RUN_COLUMNS))
     for run in runs:
         missing = run.missing()
-        ap = math.nan
-        if run.rows:
-            summary = summary_table(run.rows, [run.summary_run])
-            mae = summary[summary["metric"] == "mae"]
-            if not mae.empty:
-                ap = float(mae.iloc[0]["average_performance"])
+        try:
+            ap = average_performance(run.matrix("mae")[1:]) if run.rows else math.nan
+        except ValueError:  # a cell a_j^k is missing
+            ap = math.nan
         wall = run.run.get("wall_time_s")
         if not run.rows:
             complete = "no rows"
         elif missing:
-            complete = f"no (missing {' '.join(missing[:4])}{' …' if len(missing) > 4 else ''})"
+            complete = f"missing {' '.join(missing[:3])}{' …' if len(missing) > 3 else ''}"
         else:
-            complete = "yes"
+            complete = "complete"
+        failed = not_learned_stages(run)
+        learned = Cell("stage " + ", ".join(map(str, failed)) + " did not learn", 1,
+                       title="; ".join(not_learned(run)), css="warn") if failed else Cell(
+            "all learned" if run.rows and not missing else "–", 0)
+        method = f"{run.run.get('model')} + {run.run.get('strategy')}"
+        threads = run.run.get("num_threads")
+        setup = f"{run.run.get('preset') or 'no preset'}, {threads or '?'} thr"
+        source = Cell("database", "database") if run.submission is None else Cell(
+            "", run.source, title=run.source, parts=submission_parts(run))
         table.rows.append([
-            Cell(run.id[:8], run.id, href=run_href(run), title=run.id),
-            Cell(str(run.run.get("model")), str(run.run.get("model"))),
-            Cell(str(run.run.get("strategy")), str(run.run.get("strategy"))),
+            Cell(run.id[:8], run.id, href=_run_href(run), title=run.id),
+            Cell(method, method),
             Cell(str(run.run.get("seed")), run.run.get("seed")),
             Cell(run.status, run.status, css=f"status-{run.status}"),
             Cell(complete, complete),
-            Cell(run.track, run.track),
-            Cell(str(run.run.get("preset") or "none"), str(run.run.get("preset") or "")),
-            Cell(str(run.run.get("num_threads") or "?"), run.run.get("num_threads")),
-            Cell(str(run.run.get("harness_version") or "?"), str(run.run.get("harness_version") or "")),
+            learned,
+            Cell(setup, setup),
             Cell("–" if not math.isfinite(ap) else f"{ap:.2f}", ap if math.isfinite(ap) else None),
             Cell("–" if wall is None else f"{wall:.1f}", wall),
-            Cell(run.source, run.source),
+            source,
         ])
     return table
 

@@ -94,62 +94,86 @@ def _tick_label(value: float, step: float) -> str:
 
 
 def heatmap(matrix: np.ndarray, datasets: Sequence[str], *, title: str, unit: str,
-            fmt: str = ".2f", element_id: str = "") -> str:
+            fmt: str = ".2f", element_id: str = "",
+            not_learned: Sequence[int] = ()) -> str:
     """The ``(N+1) x N`` matrix (row k = after stage k, row 0 untrained) drawn as the paper's
-    layout: a row per evaluated dataset j, a column per model (untrained, after stage 1..N),
-    each value printed in its cell. Lighter is a lower error (colours scaled to this matrix);
-    the just-trained cells a_j^j have a thick border, cells of datasets not trained yet
-    (j > k) a dashed one; a missing cell is grey with "–"."""
+    layout: a row per evaluated dataset j, a column per stage (untrained, after stage 1..N),
+    each value printed in its cell. Colours are scaled **per row**: in each dataset's row the
+    lightest cell is that row's lowest error and the darkest its highest, so a change along a
+    row (forgetting) shows however large the errors of the other datasets are. The just-trained
+    cells a_j^j have a thick border, cells of datasets not trained yet (j > k) a dashed one; a
+    missing cell is grey with "–". ``not_learned`` lists the stages k (1-based) whose a_k^k
+    did not beat the untrained model or the previous stage (a red border and "did not learn"
+    in the cell)."""
     matrix = np.asarray(matrix, dtype=float)
     n = len(datasets)
-    columns = ["untrained"] + [f"{k}: {d}" for k, d in enumerate(datasets, start=1)]
-    cell_w, cell_h = 112, 34
+    flagged = set(not_learned)
+    headers = [("untrained", "")] + [(f"after stage {k}", d) for k, d in enumerate(datasets, 1)]
+    cell_w = max(112, 7 * max((len(d) for d in datasets), default=8) + 18)
+    cell_h = 38
     label_w = max(90, 7 * max((len(d) for d in datasets), default=8) + 16)
-    top, left = 58, label_w
-    legend_h = 62
-    width = max(left + cell_w * (n + 1) + 16, left + 400)
+    top, left = 74, label_w
+    legend_h = 78
+    width = max(left + cell_w * (n + 1) + 16, left + 460)
     height = top + cell_h * n + legend_h
-    values = matrix[np.isfinite(matrix)]
-    lo, hi = (float(values.min()), float(values.max())) if values.size else (0.0, 1.0)
-    span = hi - lo if hi > lo else 1.0
     attrs = f' id="{_e(element_id)}"' if element_id else ""
     out = [
         f'<svg xmlns="http://www.w3.org/2000/svg" class="heatmap"{attrs} role="img" '
         f'width="{width}" height="{height}" viewBox="0 0 {width} {height}" {_FONT} font-size="12">',
         f"<title>{_e(title)}</title>",
         f'<text x="{left}" y="16" font-weight="600" font-size="13">{_e(title)}</text>',
-        f'<text x="{left}" y="32" fill="#555">column k: the model after stage k; '
+        f'<text x="{left}" y="32" fill="#555">column: the model after each stage; '
         f"row j: the evaluated dataset; {_e(unit)}</text>",
     ]
-    for k, label in enumerate(columns):
-        x = left + k * cell_w + cell_w / 2
-        out.append(f'<text x="{_num(x)}" y="{top - 8}" text-anchor="middle" '
-                   f'font-weight="600">{_e(_clip(label, 16))}<title>{_e(label)}</title></text>')
+    for k, (stage, dataset) in enumerate(headers):
+        x = _num(left + k * cell_w + cell_w / 2)
+        out.append(f'<text class="column-label" x="{x}" y="{top - 22}" text-anchor="middle" '
+                   f'font-weight="600">{_e(stage)}</text>')
+        if dataset:
+            out.append(f'<text class="column-label" x="{x}" y="{top - 8}" '
+                       f'text-anchor="middle">{_e(dataset)}</text>')
     for j, name in enumerate(datasets):
         y = top + j * cell_h
+        row = [matrix[k, j] if k < matrix.shape[0] and j < matrix.shape[1] else math.nan
+               for k in range(n + 1)]
+        finite = [v for v in row if math.isfinite(v)]
+        lo, hi = (min(finite), max(finite)) if finite else (0.0, 1.0)
+        span = hi - lo if hi > lo else 1.0
         out.append(f'<text x="{left - 8}" y="{_num(y + cell_h / 2 + 4)}" text-anchor="end">'
                    f"{_e(name)}</text>")
-        for k in range(n + 1):
+        for k, value in enumerate(row):
             x = left + k * cell_w
-            value = matrix[k, j] if k < matrix.shape[0] and j < matrix.shape[1] else math.nan
             if math.isfinite(value):
                 fill = _interpolate(_VIRIDIS, 1.0 - (value - lo) / span)
                 text = format(value, fmt)
             else:
                 fill, text = "#e0e0e0", "–"
-            stroke = ' stroke="#111" stroke-width="3"' if k >= 1 and k - 1 == j else (
-                ' stroke="#fff" stroke-width="1" stroke-dasharray="4 3"' if k >= 1 and j > k - 1
-                else ' stroke="#fff" stroke-width="1"')
+            failed = k >= 1 and k - 1 == j and k in flagged
+            if failed:
+                stroke = ' stroke="#d00" stroke-width="3"'
+            elif k >= 1 and k - 1 == j:
+                stroke = ' stroke="#111" stroke-width="3"'
+            elif k >= 1 and j > k - 1:
+                stroke = ' stroke="#fff" stroke-width="1" stroke-dasharray="4 3"'
+            else:
+                stroke = ' stroke="#fff" stroke-width="1"'
             what = "untrained model" if k == 0 else f"after stage {k} ({datasets[k - 1]})"
+            note = "; did not learn" if failed else ""
+            ty = y + cell_h / 2 + (0 if failed else 4)
+            mark = (f'<text x="{_num(x + cell_w / 2)}" y="{_num(y + cell_h - 5)}" '
+                    f'text-anchor="middle" font-size="10" fill="{_text_colour(fill)}">'
+                    "did not learn</text>") if failed else ""
             out.append(
-                f'<g class="cell" data-stage="{k}" data-dataset="{_e(name)}">'
+                f'<g class="cell{" not-learned" if failed else ""}" data-stage="{k}" '
+                f'data-dataset="{_e(name)}" data-fill="{fill}">'
                 f'<rect x="{x + 1}" y="{y + 1}" width="{cell_w - 2}" height="{cell_h - 2}" '
                 f'fill="{fill}"{stroke}/>'
-                f'<text x="{_num(x + cell_w / 2)}" y="{_num(y + cell_h / 2 + 4)}" '
-                f'text-anchor="middle" fill="{_text_colour(fill)}">{_e(text)}</text>'
-                f"<title>a_{j + 1}^{k} = {_e(text)} {_e(unit)}: {_e(name)}, {_e(what)}</title></g>"
+                f'<text x="{_num(x + cell_w / 2)}" y="{_num(ty)}" '
+                f'text-anchor="middle" fill="{_text_colour(fill)}">{_e(text)}</text>{mark}'
+                f"<title>a_{j + 1}^{k} = {_e(text)} {_e(unit)}: {_e(name)}, {_e(what)}{note}"
+                "</title></g>"
             )
-    # legend: a gradient from the lowest to the highest value
+    # legend: the per-row gradient, from a row's lowest to its highest value
     ly = top + cell_h * n + 14
     steps = 24
     bar_w = min(240, cell_w * (n + 1))
@@ -157,13 +181,26 @@ def heatmap(matrix: np.ndarray, datasets: Sequence[str], *, title: str, unit: st
         fill = _interpolate(_VIRIDIS, 1.0 - i / (steps - 1))
         out.append(f'<rect x="{_num(left + i * bar_w / steps)}" y="{ly}" '
                    f'width="{_num(bar_w / steps + 0.5)}" height="10" fill="{fill}"/>')
-    out.append(f'<text x="{left}" y="{ly + 24}">{_e(format_value(lo, fmt))}</text>')
-    out.append(f'<text x="{left + bar_w}" y="{ly + 24}" text-anchor="end">'
-               f"{_e(format_value(hi, fmt))} {_e(unit)}</text>")
-    out.append(f'<text x="{left}" y="{ly + 42}" fill="#555">thick border: a_j^j (just '
-               "trained); dashed: not trained on yet</text>")
+    out.append(f'<text x="{left}" y="{ly + 24}">lowest in its row</text>')
+    out.append(f'<text x="{left + bar_w}" y="{ly + 24}" text-anchor="end">highest in its row'
+               "</text>")
+    out.append(f'<text x="{left}" y="{ly + 42}" fill="#555">colours scaled per row: the '
+               "change along a row is the forgetting</text>")
+    out.append(f'<text x="{left}" y="{ly + 58}" fill="#555">thick border: a_j^j, just trained '
+               "(red: did not learn); dashed: not trained on yet</text>")
     out.append("</svg>")
     return "".join(out)
+
+
+#: about the width of a character of the 11 px font, for laying out legends
+_CHAR_W = 6.2
+
+
+def legend_columns(labels: Sequence[str], width: float, most: int = 4) -> int:
+    """How many legend entries fit side by side in ``width`` px with the longest label whole
+    (1 to ``most``)."""
+    longest = max((len(label) for label in labels), default=1)
+    return max(1, min(most, int(width // (longest * _CHAR_W + 30))))
 
 
 def _clip(text: str, n: int) -> str:
@@ -175,15 +212,33 @@ def _clip(text: str, n: int) -> str:
 # --------------------------------------------------------------------------------------------
 
 
+def plot_frame(title: str, css_class: str, element_id: str, width: int, height: int,
+               area: tuple[float, float, float, float]) -> list[str]:
+    """The opening of a plot's SVG: the element (class, id, size, font), its ``<title>``, the
+    title line and the plot area ``(left, top, width, height)`` as a framed white box."""
+    left, top, pw, ph = area
+    attrs = f' id="{_e(element_id)}"' if element_id else ""
+    return [
+        f'<svg xmlns="http://www.w3.org/2000/svg" class="{_e(css_class)}"{attrs} role="img" '
+        f'width="{width}" height="{height}" viewBox="0 0 {width} {height}" {_FONT} font-size="11">',
+        f"<title>{_e(title)}</title>",
+        f'<text x="{left}" y="18" font-weight="600" font-size="13">{_e(title)}</text>',
+        f'<rect x="{left}" y="{top}" width="{pw}" height="{ph}" fill="#fff" stroke="#999"/>',
+    ]
+
+
 @dataclass
 class Series:
-    """One polyline: ``ys[i]`` at ``xs[i]``; a NaN breaks the line."""
+    """One polyline: ``ys[i]`` at ``xs[i]``; a NaN breaks the line. ``low`` / ``high`` (same
+    length as ``ys``, optional) draw a band around it, e.g. the range over seeds."""
 
     label: str
     xs: Sequence[float]
     ys: Sequence[float]
     colour: str | None = None
     dashed: bool = False
+    low: Sequence[float] | None = None
+    high: Sequence[float] | None = None
 
 
 @dataclass
@@ -229,11 +284,17 @@ def line_plot(series: Sequence[Series], *, title: str, y_label: str, x_label: st
               element_id: str = "", css_class: str = "plot") -> str:
     """A line plot with axes, ticks, a legend and tooltips. ``x_ticks`` (value, label) replaces
     the numeric x ticks; ``vlines`` / ``hlines`` (value, label) are dashed reference lines;
-    ``log_y=None`` picks a log axis when the positive values span more than 50x."""
-    legend_rows = math.ceil(len(series) / 4)
+    ``log_y=None`` picks a log axis when the positive values span more than 50x. A tick label
+    with a newline is drawn on two lines (e.g. ``"after stage 1\\nsynthetic-nyu_v2"``)."""
+    two_line = any("\n" in label for _, label in x_ticks or ())
+    tick_h = 13 if two_line else 0
     m_left, m_right, m_top = 64, 16, 34
-    m_bottom = 44 + 18 * legend_rows + (14 if x_label else 0)
-    pw, ph = width - m_left - m_right, height - m_top - m_bottom
+    pw = width - m_left - m_right
+    columns = legend_columns([s.label for s in series], pw)
+    legend_rows = max(1, math.ceil(len(series) / columns))
+    height += 18 * (legend_rows - 1)  # the plot keeps its size; the legend adds rows below it
+    m_bottom = 44 + tick_h + 18 * legend_rows + (14 if x_label else 0)
+    ph = height - m_top - m_bottom
     xs_all = [x for s in series for x in s.xs if math.isfinite(x)] + [v for v, _ in vlines]
     if x_ticks:
         xs_all += [t for t, _ in x_ticks]
@@ -244,7 +305,9 @@ def line_plot(series: Sequence[Series], *, title: str, y_label: str, x_label: st
         pad = 0.08 * (x_hi - x_lo)
         x_lo, x_hi = x_lo - pad, x_hi + pad
     x_axis = _Axis(x_lo, x_hi)
-    y_axis = _y_axis([y for s in series for y in s.ys] + [v for v, _ in hlines], log_y, y_range)
+    banded = [v for s in series for v in [*(s.low or ()), *(s.high or ())]]
+    y_axis = _y_axis([y for s in series for y in s.ys] + banded + [v for v, _ in hlines], log_y,
+                     y_range)
 
     def px(x: float) -> float:
         return m_left + x_axis.scale(x) * pw
@@ -252,14 +315,7 @@ def line_plot(series: Sequence[Series], *, title: str, y_label: str, x_label: st
     def py(y: float) -> float:
         return m_top + (1.0 - y_axis.scale(y)) * ph
 
-    attrs = f' id="{_e(element_id)}"' if element_id else ""
-    out = [
-        f'<svg xmlns="http://www.w3.org/2000/svg" class="{_e(css_class)}"{attrs} role="img" '
-        f'width="{width}" height="{height}" viewBox="0 0 {width} {height}" {_FONT} font-size="11">',
-        f"<title>{_e(title)}</title>",
-        f'<text x="{m_left}" y="18" font-weight="600" font-size="13">{_e(title)}</text>',
-        f'<rect x="{m_left}" y="{m_top}" width="{pw}" height="{ph}" fill="#fff" stroke="#999"/>',
-    ]
+    out = plot_frame(title, css_class, element_id, width, height, (m_left, m_top, pw, ph))
     step = (y_axis.ticks[1] - y_axis.ticks[0]) if len(y_axis.ticks) > 1 else 1.0
     for t in y_axis.ticks:
         y = py(t)
@@ -275,12 +331,13 @@ def line_plot(series: Sequence[Series], *, title: str, y_label: str, x_label: st
         x = px(t)
         out.append(f'<line x1="{_num(x)}" x2="{_num(x)}" y1="{m_top + ph}" y2="{m_top + ph + 4}" '
                    'stroke="#666"/>')
-        out.append(f'<text x="{_num(x)}" y="{m_top + ph + 16}" text-anchor="middle">'
-                   f"{_e(_clip(label, 18))}<title>{_e(label)}</title></text>")
+        for line, part in enumerate(label.split("\n")):
+            out.append(f'<text class="tick" x="{_num(x)}" y="{m_top + ph + 16 + 13 * line}" '
+                       f'text-anchor="middle">{_e(part)}</text>')
     out.append(f'<text transform="translate(14 {_num(m_top + ph / 2)}) rotate(-90)" '
                f'text-anchor="middle">{_e(y_label)}{" (log)" if y_axis.log else ""}</text>')
     if x_label:
-        out.append(f'<text x="{_num(m_left + pw / 2)}" y="{m_top + ph + 32}" '
+        out.append(f'<text x="{_num(m_left + pw / 2)}" y="{m_top + ph + 32 + tick_h}" '
                    f'text-anchor="middle">{_e(x_label)}</text>')
     for value, label in vlines:
         x = px(value)
@@ -301,6 +358,8 @@ def line_plot(series: Sequence[Series], *, title: str, y_label: str, x_label: st
         colour = s.colour or PALETTE[i % len(PALETTE)]
         dash = ' stroke-dasharray="6 4"' if s.dashed else ""
         out.append(f'<g class="series" data-label="{_e(s.label)}">')
+        if s.low is not None and s.high is not None:
+            out.extend(_band(s, px, py, colour, y_axis.log))
         segment: list[str] = []
         points = []
         for x, y in zip(s.xs, s.ys):
@@ -319,20 +378,37 @@ def line_plot(series: Sequence[Series], *, title: str, y_label: str, x_label: st
                            f'fill="{colour}"><title>{_e(s.label)}: {_e(f"{y:.4g}")}</title>'
                            "</circle>")
         out.append("</g>")
-    # legend under the plot, four entries a row
-    ly = m_top + ph + (48 if x_label else 34)
-    col_w = pw / 4
+    # legend under the plot, as many entries a row as fit whole
+    ly = m_top + ph + tick_h + (48 if x_label else 34)
+    col_w = pw / columns
+    chars = max(4, int((col_w - 30) / _CHAR_W))
     for i, s in enumerate(series):
         colour = s.colour or PALETTE[i % len(PALETTE)]
-        x = m_left + (i % 4) * col_w
-        y = ly + (i // 4) * 18
+        x = m_left + (i % columns) * col_w
+        y = ly + (i // columns) * 18
         dash = ' stroke-dasharray="6 4"' if s.dashed else ""
         out.append(f'<line x1="{_num(x)}" x2="{_num(x + 18)}" y1="{y}" y2="{y}" '
                    f'stroke="{colour}" stroke-width="2.5"{dash}/>')
-        out.append(f'<text x="{_num(x + 23)}" y="{y + 4}">{_e(_clip(s.label, 24))}'
+        out.append(f'<text x="{_num(x + 23)}" y="{y + 4}">{_e(_clip(s.label, chars))}'
                    f"<title>{_e(s.label)}</title></text>")
     out.append("</svg>")
     return "".join(out)
+
+
+def _band(s: Series, px, py, colour: str, log: bool) -> list[str]:
+    """The filled band between ``s.low`` and ``s.high``, one polygon per unbroken stretch."""
+    out, stretch = [], []
+    for x, lo, hi in [*zip(s.xs, s.low or (), s.high or ()), (math.nan, math.nan, math.nan)]:
+        if all(math.isfinite(v) for v in (x, lo, hi)) and not (log and lo <= 0):
+            stretch.append((x, lo, hi))
+            continue
+        if len(stretch) > 1:
+            upper = [f"{_num(px(x))},{_num(py(hi))}" for x, _, hi in stretch]
+            lower = [f"{_num(px(x))},{_num(py(lo))}" for x, lo, _ in reversed(stretch)]
+            out.append(f'<polygon class="band" fill="{colour}" fill-opacity="0.16" '
+                       f'stroke="none" points="{" ".join(upper + lower)}"/>')
+        stretch = []
+    return out
 
 
 def _polyline(points: list[str], colour: str, dash: str) -> str:

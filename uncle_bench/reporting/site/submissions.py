@@ -1,0 +1,152 @@
+"""Submissions on the site: which runs came from a bundle, the badge naming the plugin's
+distribution and version, a link to the bundle (copied into the site as ``bundles/NAME.json``)
+and whether the bundle was **verified by rerun**.
+
+The verified record (``leaderboard build --verified FILE``) is a text file with one bundle
+content hash (the bundle's ``content_hash``, 64 hex characters) per line; anything after the hash
+on a line (a file name) and lines starting with ``#`` are ignored. CI appends a bundle's hash
+when ``uncle-bench verify-bundle BUNDLE --rerun`` reproduced it::
+
+    uncle-bench verify-bundle B.json --rerun && \\
+        python -c "import json, sys; b = sys.argv[1]; print(json.load(open(b))['content_hash'], b)" \\
+        B.json >> leaderboard/verified.txt
+
+``verify-bundle --rerun`` reruns a bundle's ``smoke`` runs only, so only those runs of a listed
+bundle are marked "verified by rerun"; its other runs keep the plain badge.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Mapping
+
+from uncle_bench.reporting.site.data import LeaderboardError, SiteRun, page_name
+
+__all__ = ["BundleFile", "RERUN_PRESET", "Submission", "copy_bundles", "index_bundles",
+           "load_verified", "submission_of"]
+
+#: the preset whose runs ``verify-bundle --rerun`` reproduces
+RERUN_PRESET = "smoke"
+_HASH = re.compile(r"[0-9a-f]{64}")
+
+
+def load_verified(path: str | Path) -> frozenset[str]:
+    """The content hashes listed in the verified record ``path`` (module docstring).
+
+    :raises LeaderboardError: the file is missing or a line does not start with a hash."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise LeaderboardError(f"--verified {path}: cannot be read ({exc})") from None
+    out = set()
+    for number, line in enumerate(text.splitlines(), start=1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        token = line.split()[0].lower()
+        if not _HASH.fullmatch(token):
+            raise LeaderboardError(f"--verified {path} line {number}: expected a bundle content "
+                                   f"hash (64 hex characters), got {token[:70]!r}")
+        out.add(token)
+    return frozenset(out)
+
+
+@dataclass(frozen=True)
+class BundleFile:
+    """A bundle file under the bundles folder: its path, where the site puts its copy
+    (``bundles/...``), its content hash and the plugin it names."""
+
+    path: Path
+    href: str
+    content_hash: str | None
+    distribution: str | None
+    version: str | None
+
+
+def index_bundles(folder: str | Path, runs: Iterable[SiteRun] = ()) -> dict[str, BundleFile]:
+    """``{run id: BundleFile}`` for the ``*.json`` files under ``folder`` (or the one file
+    ``folder``) that a bundle run of ``runs`` came from (its source ``bundle NAME``). Only the
+    fields the site shows are read: whether a bundle is valid is decided by
+    :func:`uncle_bench.results.bundle.load_bundles`, and only runs it accepted are looked up
+    here; a file that cannot be read as JSON is passed over."""
+    root = Path(folder)
+    names = {run.source.removeprefix("bundle ").strip() for run in runs
+             if run.source.startswith("bundle ")}
+    files = [root] if root.is_file() else sorted(root.rglob("*.json")) if root.is_dir() else []
+    out: dict[str, BundleFile] = {}
+    for path in files:
+        if path.name not in names:
+            continue
+        try:
+            payload = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError, RecursionError):
+            continue
+        if not isinstance(payload, dict) or not isinstance(payload.get("runs"), list):
+            continue
+        relative = path.name if root.is_file() else path.relative_to(root).as_posix()
+        plugin = payload.get("plugin") if isinstance(payload.get("plugin"), dict) else {}
+        digest = payload.get("content_hash")
+        entry = BundleFile(path, f"bundles/{page_name(relative)}",
+                           digest if isinstance(digest, str) else None,
+                           plugin.get("distribution"), plugin.get("version"))
+        for run in payload["runs"]:
+            if isinstance(run, dict) and run.get("run_id") is not None:
+                out.setdefault(str(run["run_id"]), entry)
+    return out
+
+
+def copy_bundles(index: Mapping[str, BundleFile], runs: list[SiteRun], out: Path) -> None:
+    """Copy the bundle of every bundle run in ``runs`` to ``out / bundle.href``."""
+    for run in runs:
+        bundle = index.get(run.id)
+        if bundle is None or not run.source.startswith("bundle"):
+            continue
+        target = out / bundle.href
+        if not target.exists():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(bundle.path, target)
+
+
+@dataclass(frozen=True)
+class Submission:
+    """How the site marks a run that came from a bundle."""
+
+    distribution: str
+    version: str
+    bundle: str
+    #: the site-relative path of the bundle's copy (``None``: not copied)
+    href: str | None = None
+    content_hash: str | None = None
+    verified: bool = False
+
+    @property
+    def badge(self) -> str:
+        """``uncle-bench-mas 0.1.0``."""
+        return f"{self.distribution} {self.version}"
+
+
+def submission_of(run: SiteRun, index: Mapping[str, BundleFile] | None = None,
+                  verified: frozenset[str] = frozenset()) -> Submission | None:
+    """The :class:`Submission` of a run that came from a bundle, else ``None``: the plugin from
+    the run row's ``submission`` (or the bundle file), "verified by rerun" when the bundle's
+    content hash is in ``verified`` and the run is on :data:`RERUN_PRESET`."""
+    if not run.source.startswith("bundle"):
+        return None
+    bundle = (index or {}).get(run.id)
+    named = run.run.get("submission") if isinstance(run.run.get("submission"), dict) else {}
+    distribution = named.get("distribution") or (bundle.distribution if bundle else None)
+    version = named.get("version") or (bundle.version if bundle else None)
+    digest = bundle.content_hash if bundle else None
+    return Submission(
+        distribution=str(distribution or "unknown distribution"),
+        version=str(version or "?"),
+        bundle=bundle.path.name if bundle else run.source.removeprefix("bundle ").strip(),
+        href=bundle.href if bundle else None,
+        content_hash=digest,
+        verified=bool(digest and digest in verified and run.run.get("preset") == RERUN_PRESET),
+    )
