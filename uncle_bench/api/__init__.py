@@ -17,8 +17,9 @@ a major bump removes or changes one (CONTRIBUTING, "The plugin API and its promi
   :func:`to_device`, :func:`require`, :func:`check_tensors_match`, :func:`compute_fisher`,
   :func:`ewc_penalty`, :func:`make_batch`.
 * **Registries**: :func:`load_registry` ``(*, strict=False, extra_plugins=())``,
-  :func:`get_registry`, :class:`Registries`, :class:`Registry`, :class:`PluginSource` and the
-  errors.
+  :func:`get_registry`, :class:`Registries`, :class:`Registry`, :class:`PluginSource`, the
+  errors, :class:`PluginWarning` (a plugin skipped, or one of its names dropped) and
+  :class:`Dropped` (``Registries.dropped``: a registration not used while its plugin is).
 
 Model authors also use :mod:`uncle_bench.api.ops` (geometry, losses, scaffold, pose network);
 dataset authors :mod:`uncle_bench.api.io` (the official file formats, atomic writes). Plugin
@@ -51,10 +52,12 @@ from uncle_bench.core.params import (
     trainable_copy,
 )
 from uncle_bench.core.registry import (
+    Dropped,
     DuplicateNameError,
     PluginError,
     PluginLoadError,
     PluginSource,
+    PluginWarning,
     Registries,
     Registry,
     UnknownNameError,
@@ -75,7 +78,7 @@ from uncle_bench.engine.stream import make_batch
 from uncle_bench.ops.importance import FisherBackend, FisherMode, compute_fisher, ewc_penalty
 
 #: the version of this API (semantic versioning; see CONTRIBUTING)
-API_VERSION = "1.3"
+API_VERSION = "1.4"
 
 __all__ = [
     "API_VERSION",
@@ -124,10 +127,12 @@ __all__ = [
     "trainable_copy",
     # registries
     "CheckpointError",
+    "Dropped",
     "DuplicateNameError",
     "PluginError",
     "PluginLoadError",
     "PluginSource",
+    "PluginWarning",
     "Registries",
     "Registry",
     "UnknownNameError",
