@@ -28,6 +28,7 @@ import typer
 
 from uncle_bench.cli.common import fail
 from uncle_bench.core.registry import Registries, did_you_mean
+from uncle_bench.results.store import shown_url
 
 __all__ = ["DemoResult", "builtin_strategies", "demo_cmd", "run_demo"]
 
@@ -152,7 +153,7 @@ def run_demo(*, model: str = DEFAULT_MODEL, sequence: str = DEFAULT_SEQUENCE,
         if done:
             run_ids[s] = done
             reused.append(s)
-            echo(f"{s}: complete run {done} reused from {db}")
+            echo(f"{s}: complete run {done} reused from {shown_url(db)}")
         else:
             todo.append(s)
     started = time.perf_counter()
@@ -224,7 +225,7 @@ def demo_cmd(
         fail(str(exc))
     total = time.perf_counter() - started
     phases = ", ".join(f"{k} {result.times[k]:.1f} s" for k in ("prepare", "runs", "site"))
-    typer.echo(f"\n{len(result.run_ids)} runs in {db} ({len(result.reused)} reused); "
+    typer.echo(f"\n{len(result.run_ids)} runs in {shown_url(db)} ({len(result.reused)} reused); "
                f"demo took {total:.1f} s ({phases})")
     typer.echo(f"site: {result.site_index}")
     if result.failed:
