@@ -355,8 +355,8 @@ _INDEX_COLUMNS = [
            "in the sequence's reference setup, standard track"),
     Column("methods", "Methods", True, "model + strategy pairs with a complete run"),
     Column("complete", "Complete", True, "runs with status complete and every a_j^k"),
-    Column("identity", "Identity track", True, "complete runs on the dataset-identity track"),
-    Column("all", "All runs", True, "including running, failed, interrupted"),
+    Column("identity", "Identity", True, "complete runs on the dataset-identity track"),
+    Column("all", "All", True, "all runs, including running, failed, interrupted"),
     Column("reported", "Paper tables", False, "the tables the paper reports for this sequence, "
            "shown on its page apart from the measured results"),
 ]
@@ -371,7 +371,7 @@ def _index_tables(sequences, runs: Sequence[SiteRun]) -> tuple[Table, Table]:
         mine = [r for r in runs if r.sequence == name]
         kind = _sequence_kind(name, registered)
         first = [Cell(name, name, href=f"sequences/{page_name(name)}.html"), Cell(kind, kind),
-                 Cell(" → ".join(datasets), " ".join(datasets))]
+                 Cell(" → ".join(datasets), " ".join(datasets), css="wrap")]
         labels = " ".join(reported_labels(name))
         paper = Cell(labels or "–", labels,
                      href=f"sequences/{page_name(name)}.html#reported" if labels else None)
@@ -382,7 +382,7 @@ def _index_tables(sequences, runs: Sequence[SiteRun]) -> tuple[Table, Table]:
         identity = sum(1 for r in complete if r.track == IDENTITY_TRACK)
         best = leader(mine, name)
         table.rows.append(first + [
-            Cell(best.text, best.text),
+            Cell(best.text, best.text, title=best.title, css="wrap"),
             Cell(str(best.methods), best.methods),
             Cell(str(len(complete)), len(complete)),
             Cell(str(identity), identity),

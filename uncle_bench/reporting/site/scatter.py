@@ -111,9 +111,18 @@ def scatter_plot(points: Sequence[Point], *, title: str, x_label: str, y_label: 
             tip += f" (intervals {p.x_low:.4g}–{p.x_high:.4g}, {p.y_low:.4g}–{p.y_high:.4g})"
         out.append(f'<circle cx="{_num(cx)}" cy="{_num(cy)}" r="4.5" fill="{fill}" '
                    f'stroke="{colour}" stroke-width="2"><title>{_e(tip)}</title></circle>')
-        out.append(f'<text x="{_num(cx + 6)}" y="{_num(cy - 6)}" fill="{colour}" '
-                   f'font-weight="600">{i + 1}</text>')
         out.append("</g>")
+    # each point's number beside it; points drawn on one spot share one label ("1, 3, 4")
+    spots: dict[tuple[int, int], list[int]] = {}
+    for i, p in enumerate(points):
+        if math.isfinite(p.x) and math.isfinite(p.y):
+            spots.setdefault((round(px(p.x) / 4), round(py(p.y) / 4)), []).append(i)
+    for members in spots.values():
+        first = points[members[0]]
+        colour = first.colour or PALETTE[members[0] % len(PALETTE)]
+        out.append(f'<text class="point-label" x="{_num(px(first.x) + 6)}" '
+                   f'y="{_num(py(first.y) - 6)}" fill="{colour}" font-weight="600">'
+                   f'{", ".join(str(i + 1) for i in members)}</text>')
     ly = m_top + ph + 50
     col_w = pw / columns
     for i, (p, label) in enumerate(zip(points, labels)):

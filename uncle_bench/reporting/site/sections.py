@@ -86,6 +86,8 @@ class Leader:
 
     text: str
     methods: int
+    #: what the leader was chosen in (the tooltip)
+    title: str = ""
 
 
 def _ranked_names(entries: list[Entry]) -> tuple[list[str], list[str], int]:
@@ -108,10 +110,12 @@ def leader(runs: Sequence[SiteRun], name: str) -> Leader:
     if not entries:
         return Leader(f"no {reference.preset}-preset results yet", methods)
     best, first, ranked = _ranked_names(entries)
+    where = (f"{reference.title}, standard track: ranked by Average Performance of MAE over "
+             f"{ranked} ranked entr{'y' if ranked == 1 else 'ies'}")
     if best:
-        return Leader(best[0], methods)
+        return Leader(best[0], methods, where)
     if ranked >= 2:
-        return Leader("no single leader: " + ", ".join(first) + " share rank 1", methods)
+        return Leader("no single leader: " + ", ".join(first) + " share rank 1", methods, where)
     if ranked == 1:
-        return Leader(f"{first[0]} (the only ranked entry)", methods)
-    return Leader("none ranked yet (needs >= 3 seeds)", methods)
+        return Leader(f"{first[0]} (the only ranked entry)", methods, where)
+    return Leader("none ranked yet (needs >= 3 seeds)", methods, where)

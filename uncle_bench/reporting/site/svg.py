@@ -109,9 +109,10 @@ def heatmap(matrix: np.ndarray, datasets: Sequence[str], *, title: str, unit: st
     n = len(datasets)
     flagged = set(not_learned)
     headers = [("untrained", "")] + [(f"after stage {k}", d) for k, d in enumerate(datasets, 1)]
-    cell_w = max(112, 7 * max((len(d) for d in datasets), default=8) + 18)
+    longest = max((len(d) for d in datasets), default=8)
+    cell_w = max(112, math.ceil(6.8 * longest) + 10)  # a dataset name whole in its column
     cell_h = 38
-    label_w = max(90, 7 * max((len(d) for d in datasets), default=8) + 16)
+    label_w = max(90, math.ceil(6.8 * longest) + 16)
     top, left = 74, label_w
     legend_h = 78
     width = max(left + cell_w * (n + 1) + 16, left + 460)
