@@ -152,6 +152,7 @@ class DatasetAdapter(abc.ABC):
         return out
 
     def iter_eval(self) -> Iterator[EvalSample]:
+        """The evaluation frames in index order (:meth:`eval_sample` of ``0..num_eval()-1``)."""
         for i in range(self.num_eval()):
             yield self.eval_sample(i)
 
@@ -221,6 +222,7 @@ class DepthModel(nn.Module, abc.ABC):
         return self.min_depth, self.max_depth
 
     def forward(self, image, sparse_depth, validity, intrinsics):  # noqa: D401 - nn.Module API
+        """``model(image, sparse_depth, validity, intrinsics)`` is :meth:`forward_depth`."""
         return self.forward_depth(image, sparse_depth, validity, intrinsics)
 
     def extra_losses(self, batch: Batch, depth: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -228,9 +230,16 @@ class DepthModel(nn.Module, abc.ABC):
         return {}
 
     def depth_parameters(self) -> list[nn.Parameter]:
+        """The trainable parameters of the depth network (default: ``self.depth_net``'s with
+        ``requires_grad``): what parameter regularisers (EWC, ANCL) act on, and what
+        :func:`~uncle_bench.core.params.named_depth_parameters` keys by name. Override it when the
+        depth network is not one ``depth_net`` module; frozen parts stay out."""
         return [p for p in self.depth_net.parameters() if p.requires_grad]
 
     def pose_parameters(self) -> list[nn.Parameter]:
+        """The trainable parameters of the pose network (default: ``self.pose_net``'s with
+        ``requires_grad``); trained with the depth network, it is not what the built-in strategies
+        regularise."""
         return [p for p in self.pose_net.parameters() if p.requires_grad]
 
     def describe(self) -> dict[str, Any]:

@@ -48,9 +48,13 @@ __all__ = [
 ]
 
 PROJECT = "uncle_bench"
+#: the entry-point group a plugin distribution registers in
+#: (``[project.entry-points.uncle_bench]`` of its pyproject.toml)
 ENTRY_POINT_GROUP = "uncle_bench"
 HARNESS_DISTRIBUTION = "uncle-bench"
 
+#: the decorator of a plugin's registration hooks
+#: (``@hookimpl`` over ``def uncle_bench_register_strategies(register)``)
 hookimpl = pluggy.HookimplMarker(PROJECT)
 
 

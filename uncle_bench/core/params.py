@@ -74,12 +74,18 @@ def snapshot(params: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
 
 
 def to_cpu(tensors: Mapping[str, torch.Tensor] | None) -> dict[str, torch.Tensor] | None:
+    """Detached CPU copies of ``tensors`` (a name -> tensor mapping), for a strategy's
+    ``state_dict()``: a stage checkpoint then loads on any device, and later training cannot
+    change the saved values. ``None`` (nothing computed yet) stays ``None``."""
     if tensors is None:
         return None
     return {name: t.detach().cpu().clone() for name, t in tensors.items()}
 
 
 def to_device(tensors: Mapping[str, torch.Tensor] | None, device) -> dict[str, torch.Tensor] | None:
+    """``tensors`` (a name -> tensor mapping) moved to ``device`` (a ``torch.device`` or its
+    name, e.g. ``ctx.device``), e.g. a loaded Fisher before it meets the model's parameters. A
+    tensor already there is the same object, not a copy; ``None`` stays ``None``."""
     if tensors is None:
         return None
     return {name: t.to(device) for name, t in tensors.items()}

@@ -24,6 +24,7 @@ from typing import Literal, Sequence
 
 import torch
 
+#: a dataset's and a model's setting; models choose their prediction range and sizes from it
 Setting = Literal["indoor", "outdoor"]
 
 __all__ = [

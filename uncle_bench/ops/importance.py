@@ -18,7 +18,11 @@ from uncle_bench.ops.host import recording, replaying
 
 __all__ = ["FisherMode", "FisherBackend", "compute_fisher", "ewc_penalty"]
 
+#: how :func:`compute_fisher` estimates the Fisher: mean squared per-sample gradients, or the
+#: official squared batch-mean gradients over the dataset size
 FisherMode = Literal["per_sample", "per_batch"]
+#: how per-sample gradients are taken: ``torch.func.vmap``, one backward per sample, or ``auto``
+#: (vmap, falling back to the loop)
 FisherBackend = Literal["auto", "vmap", "loop"]
 
 

@@ -137,6 +137,7 @@ class TinyC(TinyDataset):
     distance, tilt, frequency, colour = 1.2, -0.2, (1.0, 5.0), (0.5, 0.4, 0.9)
 
 
+#: the tiny dataset classes, in the order of the sequence ``tiny-3``
 TINY_DATASETS: tuple[type[TinyDataset], ...] = (TinyA, TinyB, TinyC)
 #: the sequence ``tiny-3`` of :func:`contract_registry`
 TINY_SEQUENCE: tuple[str, ...] = tuple(cls.name for cls in TINY_DATASETS)
