@@ -11,6 +11,7 @@ from uncle_bench.cli.common import one_line_warnings
 from uncle_bench.cli.demo_cmd import demo_cmd
 from uncle_bench.cli.info_cmd import info
 from uncle_bench.cli.leaderboard_cmd import leaderboard_app
+from uncle_bench.cli.new_plugin_cmd import new_plugin_cmd
 from uncle_bench.cli.plugin_commands import add_plugin_commands as _add_plugin_commands
 from uncle_bench.cli.predict_cmd import predict
 from uncle_bench.cli.prepare_cmd import inspect, prepare, verify
@@ -40,6 +41,7 @@ _COMMANDS = {"demo": demo_cmd, "ls": ls, "plugins": plugins, "run": run, "report
              "predict": predict, "submit": submit_cmd, "verify-bundle": verify_cmd,
              "prepare": prepare, "verify": verify, "inspect": inspect}
 _COMMANDS["sweep"] = sweep_cmd
+_COMMANDS["new-plugin"] = new_plugin_cmd
 #: the core command groups (``uncle-bench leaderboard build``)
 _GROUPS = {"leaderboard": leaderboard_app}
 
