@@ -319,3 +319,12 @@ def uncle_bench_register_commands(register):
         warnings.simplefilter("always")
         load_registry()
     assert [w.category for w in record] == [PluginWarning, PluginWarning]
+
+
+def test_an_unknown_name_of_another_case_is_suggested():
+    from uncle_bench.core.registry import did_you_mean
+
+    assert did_you_mean("SI", ["si", "ewc", "lwf"]) == " Did you mean 'si'?"
+    assert did_you_mean("Replay", ["cmp", "replay"]).startswith(" Did you mean 'replay'")
+    assert did_you_mean("EWX", ["ewc", "lwf"]) == " Did you mean 'ewc'?"
+    assert did_you_mean("zzz", ["ewc"]) == ""

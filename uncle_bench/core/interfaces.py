@@ -478,8 +478,16 @@ class CLStrategy(abc.ABC):
         """Called after the last step of a stage (EWC computes its Fisher, Replay fills its buffer)."""
 
     def state_dict(self) -> dict[str, Any]:
+        """Everything the strategy keeps between calls (EWC's Fisher and anchor, a replay buffer,
+        a frozen teacher, counters), as plain containers of tensors and numbers: the stage and
+        mid-stage checkpoints save it and :meth:`load_state_dict` gets it back on resume, so a
+        resumed run continues exactly. Default: ``{}`` (no state)."""
         return {}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore what :meth:`state_dict` returned. On a resume at a stage boundary it is called
+        before the next ``before_stage``; on a resume inside a stage, after that stage's
+        ``before_stage`` (so it overwrites what ``before_stage`` set up). Default: refuse any
+        state, naming its keys."""
         if state:
             raise ValueError(f"strategy {self.name!r} keeps no state but was given {sorted(state)}")

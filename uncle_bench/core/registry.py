@@ -61,9 +61,18 @@ class UnknownNameError(PluginError, KeyError):
 
 
 def did_you_mean(name: str, choices: Iterator[str] | list[str], n: int = 3) -> str:
-    """``" Did you mean 'a', 'b'?"`` for the close matches of ``name`` in ``choices``, or ``""``."""
-    close = difflib.get_close_matches(name, list(choices), n=n, cutoff=0.5)
-    return f" Did you mean {', '.join(repr(c) for c in close)}?" if close else ""
+    """``" Did you mean 'a', 'b'?"`` for the close matches of ``name`` in ``choices``, or ``""``.
+    Case does not count against a match (``'SI'`` finds ``'si'``; an exact match of another case
+    comes first)."""
+    choices = list(choices)
+    by_lower: dict[str, list[str]] = {}
+    for choice in choices:
+        by_lower.setdefault(choice.lower(), []).append(choice)
+    same = by_lower.get(name.lower(), [])
+    close = difflib.get_close_matches(name.lower(), list(by_lower), n=n, cutoff=0.5)
+    ordered = same + [c for low in close for c in by_lower[low] if c not in same]
+    ordered = ordered[:n]
+    return f" Did you mean {', '.join(repr(c) for c in ordered)}?" if ordered else ""
 
 
 @dataclass(frozen=True)
