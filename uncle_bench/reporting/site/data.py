@@ -233,7 +233,7 @@ def runs_from_bundles(folder: str | Path, registry: Registries | None = None, *,
         rows = [{**row, "run_id": row.get("run_id", run["id"])} for row in rows]
         stages = list(run.pop("stages", None) or [])
         losses = list(run.pop("losses", None) or run.pop("loss_history", None) or [])
-        source = f"bundle {Path(run.pop('bundle_file', None) or path).name}"
+        source = f"bundle {Path(run.get('bundle_file') or path).name}"
         out.append(SiteRun(run=run, rows=rows, stages=stages, losses=losses, source=source,
                            track=track_of(run, registry)))
     return out

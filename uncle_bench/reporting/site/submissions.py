@@ -17,7 +17,6 @@ bundle are marked "verified by rerun"; its other runs keep the plain badge.
 
 from __future__ import annotations
 
-import json
 import re
 import shutil
 from dataclasses import dataclass
@@ -69,34 +68,30 @@ class BundleFile:
 
 
 def index_bundles(folder: str | Path, runs: Iterable[SiteRun] = ()) -> dict[str, BundleFile]:
-    """``{run id: BundleFile}`` for the ``*.json`` files under ``folder`` (or the one file
-    ``folder``) that a bundle run of ``runs`` came from (its source ``bundle NAME``). Only the
-    fields the site shows are read: whether a bundle is valid is decided by
-    :func:`uncle_bench.results.bundle.load_bundles`, and only runs it accepted are looked up
-    here; a file that cannot be read as JSON is passed over."""
+    """``{run id: BundleFile}`` for the bundle runs of ``runs``, from what
+    :func:`uncle_bench.results.bundle.scan_bundles` recorded in each accepted run's row
+    (``bundle_file``, ``bundle_hash``, ``submission``): no bundle file is read a second time, so a
+    refused bundle (too large, too deep) is never opened here. ``folder`` is the bundles folder
+    (or the one bundle file) the runs were read from: the copy's path under ``bundles/`` keeps the
+    file's place below it."""
     root = Path(folder)
-    names = {run.source.removeprefix("bundle ").strip() for run in runs
-             if run.source.startswith("bundle ")}
-    files = [root] if root.is_file() else sorted(root.rglob("*.json")) if root.is_dir() else []
     out: dict[str, BundleFile] = {}
-    for path in files:
-        if path.name not in names:
+    for run in runs:
+        if not run.source.startswith("bundle "):
             continue
+        file = run.run.get("bundle_file")
+        if not file or not Path(file).is_file():
+            continue
+        path = Path(file)
         try:
-            payload = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, ValueError, RecursionError):
-            continue
-        if not isinstance(payload, dict) or not isinstance(payload.get("runs"), list):
-            continue
-        relative = path.name if root.is_file() else path.relative_to(root).as_posix()
-        plugin = payload.get("plugin") if isinstance(payload.get("plugin"), dict) else {}
-        digest = payload.get("content_hash")
-        entry = BundleFile(path, f"bundles/{page_name(relative)}",
-                           digest if isinstance(digest, str) else None,
-                           plugin.get("distribution"), plugin.get("version"))
-        for run in payload["runs"]:
-            if isinstance(run, dict) and run.get("run_id") is not None:
-                out.setdefault(str(run["run_id"]), entry)
+            relative = path.relative_to(root).as_posix() if root.is_dir() else path.name
+        except ValueError:
+            relative = path.name
+        plugin = run.run.get("submission") or {}
+        digest = run.run.get("bundle_hash")
+        out[run.id] = BundleFile(path, f"bundles/{page_name(relative)}",
+                                 digest if isinstance(digest, str) else None,
+                                 plugin.get("distribution"), plugin.get("version"))
     return out
 
 
