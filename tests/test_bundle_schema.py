@@ -321,3 +321,18 @@ def test_leaderboard_build_skips_bad_bundles_names_them_and_exits_2(tmp_path):
 
     with pytest.raises(LeaderboardError, match="b-deep.json: rejected: runs"):
         build_leaderboard(tmp_path / "strict", bundles=folder)
+
+
+def test_leaderboard_build_skips_a_bundle_whose_labels_are_not_its_configs(tmp_path):
+    """The site shows a bundle's labels only after check_bundle (as verify-bundle does): one run
+    copied as seeds 0, 1, 2 is skipped with the field named, the good bundle is built."""
+    folder = tmp_path / "bundles"
+    t.tampered(folder / "a-good.json", lambda payload: None)
+    copied = t.tampered(folder / "b-seeds.json", t.copy_as_seeds())
+    out = invoke("leaderboard", "build", "--bundles", folder, "--out", tmp_path / "site")
+    assert out.exit_code == 2, out.stdout + out.stderr
+    skipped = [line for line in out.stderr.splitlines() if line.startswith("skipped bundle ")]
+    assert len(skipped) == 1 and skipped[0].startswith(f"skipped bundle {copied}: rejected: ")
+    assert "field seed: 1, but its config says 0" in skipped[0]
+    assert "(1 runs)" in out.stdout
+    assert (tmp_path / "site" / "runs" / f"{MAS_RUN_ID}.html").is_file()

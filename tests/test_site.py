@@ -426,7 +426,7 @@ def test_bundles_are_merged_with_the_database_and_duplicates_shown_once(site, tm
     (folder / "a.json").write_text("{}")
     seen = []
 
-    def load_bundles(path):
+    def load_bundles(path, check=None):
         seen.append(Path(path))
         return [(rows, dict(copied)), (foreign_rows, foreign)]
 

@@ -355,3 +355,22 @@ def test_in_chromium_the_pages_load_without_console_errors_and_the_plots_render(
         assert browser.errors() == []
     finally:
         browser.close()
+
+
+@pytest.mark.parametrize("preset, verified", [("smoke", True), ("quick", True), (None, True),
+                                              ("paper", False)])
+def test_verified_by_rerun_marks_every_preset_verify_reruns(tmp_path, preset, verified):
+    from uncle_bench.reporting.site.data import SiteRun
+    from uncle_bench.reporting.site.submissions import BundleFile, submission_of
+
+    digest = "ab" * 32
+    path = tmp_path / "b.json"
+    path.write_text("{}")
+    run = SiteRun(run={"id": "r1", "preset": preset,
+                       "submission": {"distribution": "uncle-bench-si", "version": "0.1.0"}},
+                  rows=[], source="bundle b.json")
+    index = {"r1": BundleFile(path, "bundles/b.json", digest, "uncle-bench-si", "0.1.0")}
+    shown = submission_of(run, index, frozenset({digest}))
+    assert shown.badge == "uncle-bench-si 0.1.0" and shown.href == "bundles/b.json"
+    assert shown.verified is verified
+    assert submission_of(run, index, frozenset()).verified is False

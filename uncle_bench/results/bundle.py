@@ -53,7 +53,7 @@ import re
 import stat
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -468,7 +468,9 @@ def load_bundle(path: str | os.PathLike, *, harness_version: str | None = None,
 Pairs = list[tuple[list[dict[str, Any]], dict[str, Any]]]
 
 
-def scan_bundles(directory: str | os.PathLike) -> tuple[Pairs, list[tuple[Path, str]]]:
+def scan_bundles(directory: str | os.PathLike, *,
+                 check: Callable[[Bundle], None] | None = None,
+                 ) -> tuple[Pairs, list[tuple[Path, str]]]:
     """Every bundle under ``directory`` (``*.json``, recursively, in path order; or one bundle
     file), each verified by :func:`load_bundle`: ``(pairs, rejected)``. ``pairs`` holds one
     ``(rows, run)`` per run of the bundles that passed, ``rows`` shaped like
@@ -476,7 +478,10 @@ def scan_bundles(directory: str | os.PathLike) -> tuple[Pairs, list[tuple[Path, 
     ``stages``, ``losses``, ``bundle_file``, ``bundle_hash``, ``submission`` and
     ``uses_dataset_identity``: :meth:`Bundle.run_row`); ``rejected`` one ``(path, reason)`` per bundle left out: refused by
     :func:`load_bundle`, sharing a run id with an earlier bundle, or failing to be checked at
-    all. An empty folder gives ``([], [])``.
+    all. An empty folder gives ``([], [])``. ``check`` (e.g.
+    :func:`uncle_bench.engine.bundle_labels.check_bundle`, labels against configs) is called on
+    each bundle :func:`load_bundle` accepted; a :class:`BundleError` it raises leaves that bundle
+    out too.
 
     :raises BundleError: ``directory`` does not exist.
     """
@@ -492,9 +497,12 @@ def scan_bundles(directory: str | os.PathLike) -> tuple[Pairs, list[tuple[Path, 
     seen: dict[str, Path] = {}
     for path in files:
         try:
-            pairs = load_bundle(path).pairs()
+            bundle = load_bundle(path)
+            if check is not None:
+                check(bundle)
+            pairs = bundle.pairs()
         except BundleError as exc:
-            rejected.append((path, exc.reason))
+            rejected.append((path, exc.reason.removeprefix(f"bundle {path}: ")))
             continue
         except Exception as exc:  # noqa: BLE001 - one file must not stop the others
             text = " ".join(str(exc).split())
@@ -509,13 +517,14 @@ def scan_bundles(directory: str | os.PathLike) -> tuple[Pairs, list[tuple[Path, 
     return out, rejected
 
 
-def load_bundles(directory: str | os.PathLike) -> Pairs:
-    """The ``pairs`` of :func:`scan_bundles`, when no bundle was left out.
+def load_bundles(directory: str | os.PathLike, *,
+                 check: Callable[[Bundle], None] | None = None) -> Pairs:
+    """The ``pairs`` of :func:`scan_bundles` (with ``check``), when no bundle was left out.
 
     :raises BundleError: a missing path, or the first bundle left out (naming it: rejected, or
         a run id that two bundles share).
     """
-    pairs, rejected = scan_bundles(directory)
+    pairs, rejected = scan_bundles(directory, check=check)
     if rejected:
         raise _rejected(*rejected[0])
     return pairs

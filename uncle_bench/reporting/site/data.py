@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 from uncle_bench.core.registry import PluginError, Registries
+from uncle_bench.engine.bundle_labels import check_bundle
 from uncle_bench.evaluation.specs import METRICS
 from uncle_bench.reporting.paper_table import Setup as PaperSetup
 from uncle_bench.reporting.tables import missing_cells
@@ -219,8 +220,11 @@ def runs_from_bundles(folder: str | Path, registry: Registries | None = None, *,
             f"--bundles {folder}: this uncle-bench cannot read bundles "
             f"(uncle_bench.results.bundle.{name} is missing)"
         ) from None
+    def labels(bundle) -> None:  # every label the site shows is its config's
+        check_bundle(bundle, registry=registry)
+
     try:
-        pairs = read(path)
+        pairs = read(path, check=labels)
     except ValueError as exc:  # BundleError: a rejected bundle, named in the message
         raise LeaderboardError(f"--bundles {folder}: {exc}") from None
     if rejected is not None:

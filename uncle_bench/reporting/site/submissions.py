@@ -11,8 +11,9 @@ when ``uncle-bench verify-bundle BUNDLE --rerun`` reproduced it::
         python -c "import json, sys; b = sys.argv[1]; print(json.load(open(b))['content_hash'], b)" \\
         B.json >> leaderboard/verified.txt
 
-``verify-bundle --rerun`` reruns a bundle's ``smoke`` runs only, so only those runs of a listed
-bundle are marked "verified by rerun"; its other runs keep the plain badge.
+``verify-bundle --rerun`` reruns a bundle's ``smoke``, ``quick`` and custom runs, not its
+``paper`` runs, so only the rerunnable runs of a listed bundle are marked "verified by rerun";
+its other runs keep the plain badge.
 """
 
 from __future__ import annotations
@@ -23,13 +24,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Mapping
 
+from uncle_bench.engine.verify import NOT_RUNNABLE_PRESETS
 from uncle_bench.reporting.site.data import LeaderboardError, SiteRun, page_name
 
-__all__ = ["BundleFile", "RERUN_PRESET", "Submission", "copy_bundles", "index_bundles",
+__all__ = ["BundleFile", "Submission", "copy_bundles", "index_bundles",
            "load_verified", "submission_of"]
 
-#: the preset whose runs ``verify-bundle --rerun`` reproduces
-RERUN_PRESET = "smoke"
 _HASH = re.compile(r"[0-9a-f]{64}")
 
 
@@ -129,7 +129,8 @@ def submission_of(run: SiteRun, index: Mapping[str, BundleFile] | None = None,
                   verified: frozenset[str] = frozenset()) -> Submission | None:
     """The :class:`Submission` of a run that came from a bundle, else ``None``: the plugin from
     the run row's ``submission`` (or the bundle file), "verified by rerun" when the bundle's
-    content hash is in ``verified`` and the run is on :data:`RERUN_PRESET`."""
+    content hash is in ``verified`` and the run's preset is one ``verify-bundle --rerun`` reruns
+    (any but :data:`uncle_bench.engine.verify.NOT_RUNNABLE_PRESETS`)."""
     if not run.source.startswith("bundle"):
         return None
     bundle = (index or {}).get(run.id)
@@ -143,5 +144,6 @@ def submission_of(run: SiteRun, index: Mapping[str, BundleFile] | None = None,
         bundle=bundle.path.name if bundle else run.source.removeprefix("bundle ").strip(),
         href=bundle.href if bundle else None,
         content_hash=digest,
-        verified=bool(digest and digest in verified and run.run.get("preset") == RERUN_PRESET),
+        verified=bool(digest and digest in verified
+                      and run.run.get("preset") not in NOT_RUNNABLE_PRESETS),
     )
