@@ -336,3 +336,18 @@ def test_leaderboard_build_skips_a_bundle_whose_labels_are_not_its_configs(tmp_p
     assert "field seed: 1, but its config says 0" in skipped[0]
     assert "(1 runs)" in out.stdout
     assert (tmp_path / "site" / "runs" / f"{MAS_RUN_ID}.html").is_file()
+
+
+def test_submit_rebuilds_the_site_past_another_bad_bundle_in_its_folder(tmp_path):
+    from uncle_bench.cli.submit_cmd import _build_site
+    from uncle_bench.core.loader import get_registry
+
+    folder = tmp_path / "submissions"
+    t.tampered(folder / "a-good.json", lambda payload: None)
+    bad = t.tampered(folder / "b-bad.json", t.set_run_field("created_at", "yesterday"))
+    lines: list[str] = []
+    index = _build_site(tmp_path / "site", folder, get_registry(), lines.append)
+    assert index is not None and index.is_file()
+    assert [line for line in lines if line.startswith("skipped ")] == [
+        line for line in lines if line.startswith(f"skipped bundle {bad}: rejected: runs[0].created_at")]
+    assert any(line.startswith("skipped ") for line in lines)

@@ -322,17 +322,15 @@ class SubmitResult:
 def _build_site(site_dir: Path, bundles_dir: Path, registry: Registries,
                 echo: Callable[[str], None]) -> Path | None:
     """Rebuild the site from every bundle in ``bundles_dir``
-    (:func:`uncle_bench.reporting.site.build_leaderboard`, when this uncle-bench has it)."""
-    try:
-        from uncle_bench.reporting.site import build_leaderboard
-    except ImportError as exc:
-        if exc.name not in (None, "uncle_bench.reporting.site"):
-            raise
-        echo("note: this uncle-bench has no site builder (uncle_bench.reporting.site); the site "
-             "was not rebuilt")
-        return None
-    summary = build_leaderboard(site_dir, bundles=bundles_dir, registry=registry)
-    for note in getattr(summary, "notes", None) or []:
+    (:func:`uncle_bench.reporting.site.build_leaderboard`); a refused bundle there is skipped
+    with one line, the rest built."""
+    from uncle_bench.reporting.site import build_leaderboard
+
+    summary = build_leaderboard(site_dir, bundles=bundles_dir, registry=registry,
+                                skip_rejected=True)
+    for line in summary.skipped:  # another bundle in the folder never stops a submission
+        echo(f"skipped {line}")
+    for note in summary.notes:
         echo(f"note: {note}")
     return site_dir / "index.html"
 
