@@ -422,7 +422,7 @@ def test_bundles_are_merged_with_the_database_and_duplicates_shown_once(site, tm
 
 
 def test_a_bundle_written_by_the_submissions_module_builds_the_same_pages(site, tmp_path):
-    bundle = pytest.importorskip("uncle_bench.results.bundle")
+    from uncle_bench.results import bundle
     run_id = _run_id(site, "oracle-id", 0)
     store = ResultStore(str(site.db))
     try:
@@ -470,7 +470,7 @@ def _track_html(html: str, track: str) -> str:
 
 
 def test_the_paper_tables_can_replace_the_site_tables_per_track(site, tmp_path):
-    pytest.importorskip("uncle_bench.reporting.paper_table")
+    import uncle_bench.reporting.paper_table  # noqa: F401 (the site would fall back without it)
     build_leaderboard(tmp_path / "paper", db=str(site.db), registry=site.registry,
                       tables="paper")
     html = (tmp_path / "paper" / "sequences" / "tiny-3.html").read_text()
@@ -586,7 +586,7 @@ def test_in_chromium_sort_on_load_from_the_address(site, tmp_path):
 
 @needs_chromium
 def test_in_chromium_the_paper_tables_sort_too(site, tmp_path):
-    pytest.importorskip("uncle_bench.reporting.paper_table")
+    import uncle_bench.reporting.paper_table  # noqa: F401 (the site would fall back without it)
     build_leaderboard(tmp_path / "paper", db=str(site.db), registry=site.registry,
                       tables="paper")
     url = (tmp_path / "paper" / "sequences" / "tiny-3.html").as_uri()
