@@ -292,6 +292,7 @@ def test_set_an_empty_mapping_clears_the_presets_common_options(tmp_path):
     assert deep_merge({"a": {"b": 1}}, {"a": {}}, empty_replaces=True) == {"a": {}}
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:.*predicted pixels are at the output bounds")  # 6 steps on noise
 def test_run_with_the_smoke_preset_on_a_real_tree(tmp_path):
     """The command that failed with ``unknown option(s) ['num_eval', 'num_train']``. The real

@@ -113,6 +113,7 @@ def test_plugins_lists_distribution_version_and_registrations(cli_registry):
     assert "datasets: fake-a, fake-b, fake-c" in out
 
 
+@pytest.mark.slow
 def test_run_then_report(cli_registry, tmp_path):
     db = str(tmp_path / "r.sqlite")
     out = invoke("run", "--model", "scaffold-unet", "--strategy", "finetune", "--sequence", "fake-abc",

@@ -27,6 +27,7 @@ def test_unknown_names_are_named_with_a_suggestion(tmp_path):
                  workdir=tmp_path / "w", site=tmp_path / "s")
 
 
+@pytest.mark.slow
 def test_two_strategies_in_parallel_equal_single_runs_and_are_reused(tmp_path):
     db, workdir, site = str(tmp_path / "demo.sqlite"), tmp_path / "runs", tmp_path / "site"
     lines: list[str] = []

@@ -49,6 +49,7 @@ def _model(name):
     return _perturbed(build_voiced("indoor"), scale=0.002)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["scaffold-unet", "voiced"])
 def test_vmap_fisher_with_host_values_equals_the_per_sample_loop(name):
     model = _model(name)
@@ -190,6 +191,7 @@ def test_kbnet_stride2_conv3x3_equals_the_stock_convolution(shape):
     assert float(ref_gx.abs().max()) > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("setting", ["indoor", "outdoor"])
 def test_kbnet_fast_backward_step_equals_the_stock_backward(setting):
     """One training step's loss and gradients with ``fast_backward`` on and off (the default):
@@ -290,6 +292,7 @@ def test_kbnet_fast_fused_block_equals_the_stock_block(shape, first):
     assert all(float(gr.abs().max()) > 0 for gr in g2[:3])  # image, depth, coordinates
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("setting", ["indoor", "outdoor"])
 @pytest.mark.parametrize("options", [{"fast_decoder": True}, {"fast_fused": True},
                                      {"fast_decoder": True, "fast_backward": True,

@@ -362,6 +362,7 @@ def test_sigkill_inside_stage_2_resumes_from_its_checkpoint_to_the_uninterrupted
 # --------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_resume_modes_for_a_run_started_again_with_the_same_configuration(tmp_path, monkeypatch):
     registry = _registry()
     db, work = str(tmp_path / "r.sqlite"), tmp_path / "w"

@@ -216,6 +216,7 @@ def test_no_sparse_points_is_finite():
 # ------------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(BUILDERS))
 def test_gradients_reach_every_trainable_parameter(name):
     torch.manual_seed(0)
@@ -236,6 +237,7 @@ def test_gradients_reach_every_trainable_parameter(name):
     assert model._pose_cache == []
 
 
+@pytest.mark.slow
 def test_scaffnet_is_frozen_and_stays_in_eval_mode():
     model = build("fusionnet").train()
     assert model.training and model.depth_net.training and not model.prior_net.training

@@ -257,6 +257,7 @@ def test_unified_variant_is_the_voiced_formula_for_every_model(setting, masked):
         assert_terms_close(terms, reference)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("masked", [False, True], ids=["unmasked", "masked"])
 def test_official_and_unified_differ_where_the_spec_says(masked, capsys):
     """The measured differences on one indoor case per family (printed; ``pytest -s`` shows them;
@@ -337,6 +338,7 @@ def _near_tie_effect(setting: str, moving: bool, seeds=range(3)) -> tuple[int, i
     return flipped, pixels, worst
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("setting", ["indoor", "outdoor"])
 def test_fusionnet_prior_mask_near_ties(setting, capsys):
     """``err_prior <= err_pred`` is decided by float rounding at near-ties. An untrained pose net

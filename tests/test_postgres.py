@@ -102,6 +102,7 @@ def _table(url: str, sql: str) -> list[tuple]:
         engine.dispose()
 
 
+@pytest.mark.slow
 def test_one_sweep_from_three_processes_at_once_writes_every_row_exactly_once(pg_url, tmp_path):
     grid = tmp_path / "grid.yaml"
     grid.write_text(yaml.safe_dump(GRID))

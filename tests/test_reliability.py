@@ -53,6 +53,7 @@ def _crashed_run(tmp_path, registry, monkeypatch, workdir):
 # --------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_resuming_a_complete_run_whose_workdir_is_gone_changes_nothing(tmp_path, registry):
     db = str(tmp_path / "r.sqlite")
     done = run_sequence(smoke(), db_url=db, workdir=tmp_path / "w", registry=registry)
@@ -66,6 +67,7 @@ def test_resuming_a_complete_run_whose_workdir_is_gone_changes_nothing(tmp_path,
     np.testing.assert_array_equal(again.matrices["mae"], done.matrices["mae"])
 
 
+@pytest.mark.slow
 def test_a_failed_resume_leaves_the_status_as_it_was(tmp_path, registry, monkeypatch):
     db, run = _crashed_run(tmp_path, registry, monkeypatch, tmp_path / "w")
     assert run["status"] == "failed" and run["lease_owner"] is None
@@ -74,6 +76,7 @@ def test_a_failed_resume_leaves_the_status_as_it_was(tmp_path, registry, monkeyp
     assert ResultStore(db).run(run["id"])["status"] == "failed"
 
 
+@pytest.mark.slow
 def test_checkpoints_are_found_from_another_folder_through_workdir(tmp_path, registry, monkeypatch):
     reference = run_sequence(smoke(), db_url=str(tmp_path / "ref.sqlite"), workdir=tmp_path / "x",
                              registry=registry)
@@ -88,6 +91,7 @@ def test_checkpoints_are_found_from_another_folder_through_workdir(tmp_path, reg
         np.testing.assert_array_equal(resumed.matrices[metric], reference.matrices[metric])
 
 
+@pytest.mark.slow
 def test_wall_time_adds_up_over_resumes(tmp_path, registry, monkeypatch):
     db, run = _crashed_run(tmp_path, registry, monkeypatch, tmp_path / "w")
     first = run["wall_time_s"]
@@ -105,6 +109,7 @@ def test_a_workdir_that_cannot_hold_checkpoints_fails_before_the_run_row(tmp_pat
     assert not Path(db).exists() or ResultStore(db).runs() == []
 
 
+@pytest.mark.slow
 def test_a_full_disk_fails_naming_the_bytes_leaves_no_tmp_and_resumes_identically(
     tmp_path, registry, monkeypatch
 ):
@@ -133,6 +138,7 @@ def test_a_full_disk_fails_naming_the_bytes_leaves_no_tmp_and_resumes_identicall
     np.testing.assert_array_equal(resumed.matrices["mae"], reference.matrices["mae"])
 
 
+@pytest.mark.slow
 def test_a_stale_tmp_file_from_a_killed_write_is_removed_on_resume(tmp_path, registry, monkeypatch):
     db, run = _crashed_run(tmp_path, registry, monkeypatch, tmp_path / "w")
     left = tmp_path / "w" / "runs" / run["id"] / ".stage-3.pt.abc123.tmp"
@@ -146,6 +152,7 @@ def test_a_stale_tmp_file_from_a_killed_write_is_removed_on_resume(tmp_path, reg
 # --------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_second_resume_of_a_live_run_is_refused_and_a_stale_lease_is_taken_over(
     tmp_path, registry, monkeypatch
 ):
@@ -246,6 +253,7 @@ def test_opening_waits_while_another_connection_writes_to_a_rollback_journal_fil
     assert waited >= 0.4
 
 
+@pytest.mark.slow
 def test_four_runs_at_once_on_a_fresh_sqlite_file_lose_nothing(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     for trial in range(5):

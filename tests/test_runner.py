@@ -46,6 +46,7 @@ def test_run_writes_every_a_jk_with_provenance(tmp_path, registry):
     assert set(result.summary["mae"]) == {"average_forgetting_pct", "average_performance", "spto"}
 
 
+@pytest.mark.slow
 def test_same_seed_same_numbers_other_seed_other_numbers(tmp_path, registry):
     a = run_sequence(smoke(), db_url=str(tmp_path / "a.sqlite"), workdir=tmp_path / "w", registry=registry)
     b = run_sequence(smoke(), db_url=str(tmp_path / "b.sqlite"), workdir=tmp_path / "w", registry=registry)
@@ -140,6 +141,7 @@ def test_bad_model_options_and_strategy_params_fail_naming_the_field_before_data
     assert not (tmp_path / "x.sqlite").exists() or ResultStore(str(tmp_path / "x.sqlite")).runs() == []
 
 
+@pytest.mark.slow
 def test_stage_one_can_start_from_a_checkpoint(tmp_path, registry):
     first = run_sequence(smoke(), db_url=str(tmp_path / "a.sqlite"), workdir=tmp_path / "w", registry=registry)
     stored = ResultStore(str(tmp_path / "a.sqlite")).stages(first.run_id)[3]["checkpoint"]

@@ -712,6 +712,7 @@ def smoke_config(name, sequence, model="scaffold-unet", height=24, backend="loop
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", FIVE)
 def test_strategy_runs_through_the_runner_and_resumes(tmp_path, monkeypatch, name):
     registry, sequence = _registry()

@@ -94,6 +94,7 @@ def _sweep(tmp_path, executor, label, **changes):
     return plan, result, time.perf_counter() - t0, where
 
 
+@pytest.mark.slow
 def test_local_and_ray_executors_give_the_rows_of_plain_runs(tmp_path):
     pytest.importorskip("ray", reason="Ray is the optional extra uncle-bench[ray] (CI installs it)")
     plan, local, local_s, local_dir = _sweep(tmp_path, LocalExecutor(workers=2), "local")
