@@ -374,3 +374,49 @@ def test_verified_by_rerun_marks_every_preset_verify_reruns(tmp_path, preset, ve
     assert shown.badge == "uncle-bench-si 0.1.0" and shown.href == "bundles/b.json"
     assert shown.verified is verified
     assert submission_of(run, index, frozenset()).verified is False
+
+
+@needs_chromium
+def test_in_chromium_the_quick_ranking_holds_no_smoke_row_and_bundle_rows_carry_badges(board,
+                                                                                     tmp_path):
+    """As a reader sees it in the browser: the quick section's table has a Rank column and only
+    the quick entries (the smoke copy, better than all of them, is in its own unranked section),
+    every Figure-1 plot and the scatter draw one series per quick entry, and the committed
+    bundles' rows carry their submission badge; no console error on any page."""
+    from uncle_bench.reporting.site.data import runs_from_bundles
+    from uncle_bench.reporting.site.submissions import index_bundles
+
+    bundled = runs_from_bundles(SUBMISSIONS, board.registry)
+    runs = list(board.runs) + bundled
+    out = tmp_path / "site"
+    build_site(out, runs, registry=board.registry,
+               bundle_files=index_bundles(SUBMISSIONS, bundled))
+    quick_methods = sorted({f"{r.run['model']} + {r.run['strategy']}" for r in board.runs
+                            if r.run["preset"] == "quick"})
+    browser = _DevTools(tmp_path)
+    try:
+        browser.open((out / "sequences" / f"{SEQUENCE}.html").as_uri())
+        table = f"{QUICK}-{STANDARD_TRACK}-mae"
+        headers = browser.eval(f"[...document.querySelectorAll('#{table} thead th')]"
+                               ".map(th => th.textContent.trim())")
+        assert headers[0].startswith("Rank"), headers
+        methods = browser.eval(f"[...document.querySelectorAll('#{table} tbody tr')]"
+                               ".map(tr => tr.cells[1].getAttribute('data-sort'))")
+        assert sorted(methods) == quick_methods
+        smoke = browser.eval(f"document.querySelectorAll('#{SMOKE} tbody tr').length")
+        assert smoke >= 1
+        assert browser.eval(f"document.querySelector('#{SMOKE}').textContent"
+                            ".includes('never ranked')")
+        series = browser.eval(
+            f"[...document.querySelectorAll('#{QUICK} svg.progression, #{QUICK} svg.scatter')]"
+            ".map(s => s.querySelectorAll('g.series').length)")
+        assert len(series) == 4 and set(series) == {len(quick_methods)}, series
+        assert browser.errors() == []
+        page = bundled[0].run["sequence"]
+        browser.open((out / "sequences" / f"{page}.html").as_uri())
+        badges = browser.eval("[...document.querySelectorAll('tbody tr .badge.submission')]"
+                              ".map(b => b.textContent.trim())")
+        assert "uncle-bench 0.1.0" in badges and "uncle-bench-mas 0.1.0" in badges, badges
+        assert browser.errors() == []
+    finally:
+        browser.close()
