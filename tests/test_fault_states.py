@@ -281,6 +281,7 @@ _DOWN_AFTER_STAGE_1 = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_a_run_that_cannot_reach_its_database_again_shows_as_orphaned(tmp_path):
     db, work = str(tmp_path / "r.sqlite"), tmp_path / "w"
     args = ["run", "--model", "tiny", "--strategy", "finetune", "--sequence", "gate-abc",
@@ -378,6 +379,7 @@ GRID = {
 }
 
 
+@pytest.mark.slow
 def test_a_restarted_sweep_ends_the_dead_drivers_workers_and_finishes_every_run(tmp_path):
     grid, db, work = tmp_path / "grid.yaml", str(tmp_path / "r.sqlite"), tmp_path / "w"
     grid.write_text(yaml.safe_dump(GRID))
@@ -412,6 +414,7 @@ def test_a_restarted_sweep_ends_the_dead_drivers_workers_and_finishes_every_run(
             _end_pids([worker])
 
 
+@pytest.mark.slow
 def test_a_sweep_waits_for_a_live_holder_and_takes_the_run_over_when_it_stops(tmp_path):
     from uncle_bench.engine import sweep
     from uncle_bench.engine.executors import LocalExecutor
@@ -445,6 +448,7 @@ def test_a_sweep_waits_for_a_live_holder_and_takes_the_run_over_when_it_stops(tm
 # --------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_resume_right_after_sigkill_is_accepted_at_once_and_gives_a_straight_runs_rows(tmp_path):
     args = ["run", "--model", "tiny", "--strategy", "finetune", "--sequence", "gate-abc",
             "--preset", "smoke", "--set", "num_threads=1", "--quiet"]

@@ -84,6 +84,7 @@ def test_a_quick_run_is_rerun_with_its_quick_config_and_a_paper_run_is_not(tmp_p
     assert "OK:" not in out.stdout and len(calls) == 1
 
 
+@pytest.mark.slow
 def test_a_null_preset_run_is_rerun_and_a_dataset_root_stays_empty(tmp_path):
     """The one real rerun: the config (preset null) describes what to run, so it is run, and
     its halved MAE differs; the root the config names is never written to."""
