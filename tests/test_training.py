@@ -62,15 +62,18 @@ def test_straight_through_gradient_is_the_depth_also_at_the_bounds(nyu_batch):
     assert saturated_share(model, depth) > 0.9
     depth.sum().backward()
     # depth = held + r * held with r = net(...) * (1 - v), so d sum(depth) / d head.bias = sum(depth * (1 - v))
-    expected = (depth.detach() * (1.0 - b.validity)).sum()
-    torch.testing.assert_close(model.depth_net.head.bias.grad[0], expected, rtol=1e-4, atol=0.0)
+    # (float32 sums in another order: 1.2e-4 apart at 1 thread, so compare to 1e-3; the zero
+    # mode's gradient below is ~0, far outside that)
+    expected = (depth.detach().double() * (1.0 - b.validity.double())).sum().float()
+    torch.testing.assert_close(model.depth_net.head.bias.grad[0], expected, rtol=1e-3, atol=0.0)
 
     zero = _model("zero", bias=-5.0)
     depth = zero(b.image, b.sparse_depth, b.validity, b.intrinsics)
     depth.sum().backward()
     at_bound = (depth.detach() <= 0.1) | (depth.detach() >= 8.0)
-    expected = (depth.detach() * (1.0 - b.validity) * ~at_bound).sum()  # the clamped pixels add nothing
-    torch.testing.assert_close(zero.depth_net.head.bias.grad[0], expected, rtol=1e-4, atol=1e-6)
+    # the clamped pixels add nothing
+    expected = (depth.detach().double() * (1.0 - b.validity.double()) * ~at_bound).sum().float()
+    torch.testing.assert_close(zero.depth_net.head.bias.grad[0], expected, rtol=1e-3, atol=1e-6)
 
 
 def test_a_collapsed_output_is_pulled_back_by_the_loss(nyu_batch):
