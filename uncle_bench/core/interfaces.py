@@ -472,7 +472,10 @@ class CLStrategy(abc.ABC):
         return {}
 
     def after_step(self, ctx: StageContext) -> None:
-        """Called after each optimizer step (ANCL steps its auxiliary network here)."""
+        """Called after each optimizer step (ANCL steps its auxiliary network here). The
+        parameters are already updated; each ``p.grad`` still holds the gradient of the step's
+        total loss (the unsupervised terms plus :meth:`loss_terms`), cleared only before the next
+        backward; ``ctx.step`` is the number of steps done in the stage."""
 
     def after_stage(self, ctx: StageContext) -> None:
         """Called after the last step of a stage (EWC computes its Fisher, Replay fills its buffer)."""
