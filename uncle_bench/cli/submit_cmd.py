@@ -19,7 +19,12 @@ from typing import Any, Callable, Iterator, List, Mapping, Optional, Sequence
 import typer
 
 from uncle_bench.cli.common import fail
-from uncle_bench.core.registry import PluginError, Registries, did_you_mean
+from uncle_bench.core.registry import (
+    PluginError,
+    Registries,
+    canonical_distribution,
+    did_you_mean,
+)
 
 __all__ = [
     "DEFAULT_MODELS",
@@ -49,11 +54,6 @@ DEFAULT_SITE = "uncle-bench-site"
 
 class ValidationFailed(ValueError):
     """The plugin failed a check of :func:`validate_plugin`; the message names the check."""
-
-
-def _normalize(name: str) -> str:
-    """A distribution name as pip compares them (PEP 503)."""
-    return re.sub(r"[-_.]+", "-", name).lower()
 
 
 # --------------------------------------------------------------------------------------------
@@ -91,13 +91,13 @@ def resolve_plugin(registry: Registries, name: str) -> ResolvedPlugin:
     :raises PluginError: no such plugin or strategy (with close matches), the plugin failed to
         load, or it registers no strategy.
     """
-    wanted = _normalize(name)
-    sources = [s for s in registry.plugins if _normalize(s.distribution) == wanted]
+    wanted = canonical_distribution(name)
+    sources = [s for s in registry.plugins if canonical_distribution(s.distribution) == wanted]
     if not sources and name in registry["strategies"]:
         origin = registry.entry("strategies", name).source
         sources = [s for s in registry.plugins if s.distribution == origin.distribution]
     if not sources:
-        failed = [f for f in registry.failures if _normalize(f.source.distribution) == wanted]
+        failed = [f for f in registry.failures if canonical_distribution(f.source.distribution) == wanted]
         if failed:
             raise PluginError(f"plugin {name!r} is installed but failed to load: {failed[0]}")
         known = sorted({s.distribution for s in registry.plugins})

@@ -11,6 +11,7 @@ of plugin is one entry in :data:`KIND_SPECS`.
 from __future__ import annotations
 
 import difflib
+import re
 from dataclasses import dataclass, field
 from typing import Any, Callable, Generic, Iterator, TypeVar
 
@@ -58,6 +59,12 @@ class UnknownNameError(PluginError, KeyError):
 
     def __str__(self) -> str:  # KeyError would quote the message
         return str(self.args[0])
+
+
+def canonical_distribution(name: str) -> str:
+    """A distribution name as pip compares them (PEP 503: runs of ``-``, ``_``, ``.`` are one
+    ``-``, case does not matter): ``Uncle_Bench.MAS`` -> ``uncle-bench-mas``."""
+    return re.sub(r"[-_.]+", "-", name).lower()
 
 
 def did_you_mean(name: str, choices: Iterator[str] | list[str], n: int = 3) -> str:

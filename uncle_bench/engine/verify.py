@@ -20,7 +20,6 @@ commit it trusts (the base branch's, not the pull request's, which the submitter
 from __future__ import annotations
 
 import hashlib
-import re
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +27,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import torch
 
-from uncle_bench.core.registry import PluginError, Registries
+from uncle_bench.core.registry import PluginError, Registries, canonical_distribution
 from uncle_bench.engine.build import build_adapters
 from uncle_bench.engine.bundle_labels import check_bundle, run_label, run_name
 from uncle_bench.engine.config import RunConfig
@@ -41,10 +40,6 @@ __all__ = ["NOT_RUNNABLE_PRESETS", "VerifyResult", "check_bundle", "select_runs"
 #: presets whose runs are not rerun here, and why
 NOT_RUNNABLE_PRESETS = {"paper": "preset paper (the official schedule, 60 epochs a stage): hours "
                                  "a run on a CPU, not rerun here"}
-
-
-def _canonical(distribution: str) -> str:
-    return re.sub(r"[-_.]+", "-", distribution).lower()
 
 
 # --------------------------------------------------------------------------------------------
@@ -225,7 +220,7 @@ def _check_source(bundle: Bundle, run: Mapping[str, Any], registry: Registries) 
     """Why the strategy installed here is not the bundle's plugin's, or ``None``."""
     entry = registry.entry("strategies", run["strategy"])
     theirs = bundle.plugin["distribution"]
-    if _canonical(entry.source.distribution) != _canonical(theirs):
+    if canonical_distribution(entry.source.distribution) != canonical_distribution(theirs):
         return (f"strategy {run['strategy']!r} is registered here by {entry.source.distribution} "
                 f"{entry.source.version}, not by the bundle's plugin {theirs}: its cells would be "
                 "another plugin's")
@@ -267,7 +262,7 @@ def verify_bundle(path: str | Path, *, rerun: bool = False, cells: int | None = 
         return result
     distribution, version = bundle.plugin["distribution"], bundle.plugin["version"]
     sources = [s for s in registry.plugins
-               if _canonical(s.distribution) == _canonical(distribution)]
+               if canonical_distribution(s.distribution) == canonical_distribution(distribution)]
     if not sources:
         raise PluginError(f"bundle {path}: its plugin {distribution} is not installed here "
                           f"(pip install {distribution}=={version}, then rerun)")
