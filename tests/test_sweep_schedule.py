@@ -82,3 +82,16 @@ def test_the_overall_progress_line_counts_tasks_and_scales_the_eta_by_cost():
     quiet.add(1.0)
     quiet.task_done("x", 1.0, 1.0)
     assert quiet.done == 1 and quiet.overall().startswith("[1/1 tasks]")
+
+
+def test_a_reuse_that_had_to_train_counts_its_training_cost_in_the_eta():
+    # a stage planned as a cache reuse (cost 3) that trained (cost 300): the total grows by the
+    # difference, so the ETA is not 100x too long (seen after a killed sweep lost a cache entry)
+    now = [0.0]
+    progress = GridProgress(None, clock=lambda: now[0])
+    for cost in (3.0, 300.0):
+        progress.add(cost)
+    now[0] = 30.0
+    progress.task_done("b/ewc stage 1: trained", 30.0, 300.0, planned=3.0)
+    assert progress.total_cost == 600.0 and progress.done_cost == 300.0
+    assert progress.eta_s() == 30.0

@@ -49,7 +49,8 @@ class TaskId(NamedTuple):
 @dataclass
 class Task:
     """Stage ``stage`` of cell ``cell``; ``producer`` is the task that trains the stage when it is
-    another cell's (this one then reuses it from the cache); ``cost`` its expected cost."""
+    another cell's (this one then reuses it from the cache); ``cost`` its expected cost and
+    ``train_cost`` its cost when it trains (``cost`` unless it is planned as a reuse)."""
 
     id: TaskId
     cell: int
@@ -58,6 +59,7 @@ class Task:
     deps: list[TaskId] = field(default_factory=list)
     producer: TaskId | None = None
     cost: float = 1.0
+    train_cost: float = 1.0
 
 
 @dataclass
@@ -164,7 +166,8 @@ def plan_sweep(grid: GridSpec, registry: Registries | None = None, *, cache: boo
         for k, key in enumerate(_planning_keys(cell, registry), start=1):
             tid = TaskId(cell.index, k)
             step_cost = STEP_COST.get(_setting(registry, cell.datasets[k - 1]), 1.0)
-            task = Task(id=tid, cell=cell.index, stage=k, plan_key=key, cost=steps * step_cost)
+            task = Task(id=tid, cell=cell.index, stage=k, plan_key=key, cost=steps * step_cost,
+                        train_cost=steps * step_cost)
             if tid.previous is not None:
                 task.deps.append(tid.previous)
             if cache:

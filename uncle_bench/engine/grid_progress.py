@@ -56,7 +56,13 @@ class GridProgress:
         self.total += 1
         self.total_cost += cost
 
-    def task_done(self, what: str, seconds: float, cost: float) -> None:
+    def task_done(self, what: str, seconds: float, cost: float,
+                  planned: float | None = None) -> None:
+        """A task of expected ``cost`` finished in ``seconds``. ``planned``: the cost it was added
+        with when that differs (a stage planned as a cache reuse that had to train: the total
+        grows by the difference, so the ETA does not count the surprise as cheap progress)."""
+        if planned is not None:
+            self.total_cost += cost - planned
         self.done += 1
         self.done_cost += cost
         if self.echo is not None:

@@ -240,8 +240,9 @@ class _Driver:
             self.trained += 1
             outcome.trained += 1
         how = "reused" if result["reused"] else "trained"
+        cost = task.cost if result["reused"] else task.train_cost
         self.progress.task_done(f"{cell.label} stage {task.stage}: {how} (pid {result['pid']})",
-                                result["wall_time_s"], task.cost)
+                                result["wall_time_s"], cost, planned=task.cost)
 
     def finish_cell(self, index: int, status: str, message: str = "") -> None:
         cell = self.plan.cells[index]
