@@ -470,3 +470,70 @@ def test_voiced_and_fusionnet_fast_training_steps_equal_the_exact_path(name, set
     batch = make_batch(setting, masked=False)
     _assert_steps_close(_paper_step(name, setting, batch),
                         _paper_step(name, setting, batch, **EXACT_TRAINING), min_gradients=40)
+
+
+# ------------------------------------------------------------------------------------------------
+# the shared loss's fast kernel: the SSIM's 3 x 3 means as separable box sums
+# ------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("shape", [(2, 3, 418, 514), (1, 2, 5, 7), (3, 1, 3, 3), (1, 3, 34, 17)])
+def test_box_mean3_equals_avg_pool2d_forward_and_backward(shape):
+    import torch.nn.functional as F
+
+    from uncle_bench.ops.box_filter import box_mean3
+
+    x = torch.rand(shape, generator=torch.Generator().manual_seed(0), requires_grad=True)
+    reference = F.avg_pool2d(x, 3, 1)
+    fast = box_mean3(x)
+    torch.testing.assert_close(fast, reference, rtol=1e-6, atol=1e-6)
+    grad = torch.rand(reference.shape, generator=torch.Generator().manual_seed(1))
+    (g_ref,) = torch.autograd.grad(reference, x, grad)
+    (g_fast,) = torch.autograd.grad(box_mean3(x), x, grad)
+    torch.testing.assert_close(g_fast, g_ref, rtol=1e-6, atol=1e-6)
+    small = torch.rand(1, 1, 4, 5, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(box_mean3, (small,))
+    with pytest.raises(ValueError, match=r"at least 3 x 3 pixels, got \(2, 5\)"):
+        box_mean3(torch.zeros(1, 1, 2, 5))
+
+
+@pytest.mark.parametrize("padding", ["reflect", "valid_nearest"])
+def test_the_fast_structure_loss_equals_the_stock_one(padding):
+    from uncle_bench.ops.losses import structure_loss
+
+    g = torch.Generator().manual_seed(2)
+    target = torch.rand(2, 3, 21, 30, generator=g)
+    recon = torch.rand(2, 3, 21, 30, generator=g, requires_grad=True)
+    stock = structure_loss(target, recon, padding=padding)
+    fast = structure_loss(target, recon, padding=padding, fast=True)
+    assert fast.item() != 0.0
+    torch.testing.assert_close(fast, stock, rtol=1e-6, atol=0.0)
+    (g_stock,) = torch.autograd.grad(stock, recon)
+    (g_fast,) = torch.autograd.grad(fast, recon)
+    torch.testing.assert_close(g_fast, g_stock, rtol=1e-5, atol=1e-7)
+
+
+def test_the_loss_takes_the_fast_ssim_only_on_a_fast_training_path(monkeypatch):
+    """``unsupervised_loss`` asks the model (``fast_loss_kernels``): a paper model in training
+    mode on its default (fast) path says yes; in eval mode, on ``paths.train=exact`` and for
+    scaffold-unet (no fast path) the stock ``avg_pool2d`` runs."""
+    from tests.test_official_losses import make_batch
+    from uncle_bench.ops import losses
+    from uncle_bench.ops.losses import LossWeights, unsupervised_loss
+    from uncle_bench_plugins.models import build_kbnet
+
+    calls = []
+    real = losses.structure_loss
+    monkeypatch.setattr(losses, "structure_loss",
+                        lambda *a, **k: calls.append(k["fast"]) or real(*a, **k))
+    batch = make_batch("indoor", masked=False)
+    cases = [(build_kbnet("indoor"), True, [True, True]),
+             (build_kbnet("indoor"), False, [False, False]),
+             (build_kbnet("indoor", paths={"train": "exact"}), True, [False, False]),
+             (build_scaffold_unet("indoor"), True, [False, False])]
+    for model, training, expected in cases:
+        calls.clear()
+        model.train(training)
+        with torch.no_grad():
+            unsupervised_loss(model, batch, LossWeights(variant="official"))
+        assert calls == expected, (type(model).__name__, training)

@@ -123,8 +123,22 @@ def test_the_paths_enter_the_config_hash(name):
     assert default.hash() == _config(name, paths={"train": "fast", "eval": "exact"}).hash()
     assert default.hash() == _config(name, paths={"train": "fast"}).hash()
     assert untrained_key(default) != untrained_key(_config(name, paths={"train": "exact"}))
-    assert default.identity()["model"]["options"] == {"paths": {"train": "fast", "eval": "exact"}}
+    assert default.identity()["model"]["options"] == {
+        "paths": {"train": "fast", "eval": "exact", "fast_kernels": 2}}
     assert default.model.options == {}  # the stored configuration is as written
+
+
+def test_the_fast_kernels_revision_enters_the_hash_and_a_dump_of_another_is_refused(monkeypatch):
+    from uncle_bench_plugins.models import settings
+
+    before = _config("voiced").hash()
+    monkeypatch.setattr(settings, "FAST_KERNELS_REVISION", 3)
+    assert _config("voiced").hash() != before
+    # a dumped Paths (its revision included) validates back; another revision's is refused
+    assert settings.Paths.model_validate({"train": "exact", "fast_kernels": 3}).train == "exact"
+    with pytest.raises(OptionsError, match=r"paths: .*fast kernels revision 1; this version has "
+                                           r"revision 3"):
+        build_voiced("indoor", paths={"fast_kernels": 1})
 
 
 def test_kbnet_quick_hash_changes_and_scaffold_unet_hashes_do_not():

@@ -53,6 +53,14 @@ class PaperModel(DepthModel):
         super().__init__(setting, min_depth, max_depth)
         self._pose_cache: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
 
+    @property
+    def fast_loss_kernels(self) -> bool:
+        """The shared loss's fast kernels follow the ``paths`` option: on in training (fast by
+        default), off in evaluation (exact by default)."""
+        options = getattr(self, "options", None)
+        paths = getattr(options, "paths", None)
+        return bool(paths is not None and paths.fast(self.training))
+
     # -- output range -------------------------------------------------------------------------
 
     @property

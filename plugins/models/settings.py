@@ -36,7 +36,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal, Mapping, TypeVar
 
-from pydantic import Field, model_validator
+from pydantic import Field, computed_field, model_validator
 
 from uncle_bench.api import Options, OptionsError
 from uncle_bench.api import parse_options as parse_plugin_options
@@ -83,6 +83,8 @@ def setting_config(setting: str) -> SettingConfig:
 
 
 PathName = Literal["fast", "exact"]
+#: bumped whenever the fast kernels change their arithmetic (:attr:`Paths.fast_kernels`)
+FAST_KERNELS_REVISION = 2
 
 
 class Paths(Options):
@@ -97,6 +99,28 @@ class Paths(Options):
     def fast(self, training: bool) -> bool:
         """Whether the phase of a module in mode ``training`` takes the fast kernels."""
         return (self.train if training else self.eval) == "fast"
+
+    @model_validator(mode="before")
+    @classmethod
+    def _revision(cls, data: Any) -> Any:
+        # a dumped Paths carries fast_kernels: accept this version's, refuse another's
+        if isinstance(data, Mapping) and "fast_kernels" in data:
+            data = dict(data)
+            revision = data.pop("fast_kernels")
+            if revision != FAST_KERNELS_REVISION:
+                raise ValueError(
+                    f"fast_kernels: these options were written by fast kernels revision "
+                    f"{revision!r}; this version has revision {FAST_KERNELS_REVISION} (its "
+                    "training numbers differ at float rounding)")
+        return data
+
+    @computed_field  # type: ignore[prop-decorator]
+    @property
+    def fast_kernels(self) -> int:
+        """The revision of the fast kernels (read-only, in every result's identity): 2 since the
+        SSIM's box means joined them, so a result trained on revision 1 is never reused for one
+        on revision 2."""
+        return FAST_KERNELS_REVISION
 
 
 class ModelOptions(Options):

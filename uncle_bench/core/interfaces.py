@@ -215,6 +215,16 @@ class DepthModel(nn.Module, abc.ABC):
         """Relative pose ``g_{tau t}`` ``(N, 4, 4)`` mapping camera-t points into camera tau."""
 
     @property
+    def fast_loss_kernels(self) -> bool:
+        """Whether :func:`~uncle_bench.ops.losses.unsupervised_loss` may compute this model's
+        shared terms with their fast kernels (today the SSIM's 3 x 3 means as separable box sums,
+        equal to ``avg_pool2d`` to float32 rounding, :mod:`uncle_bench.ops.box_filter`) in the
+        current mode. Default ``False``. Return ``True`` only where the choice is part of a
+        result's identity (the paper models: their ``paths`` option, training on the fast path),
+        since it changes float rounding and so the numbers."""
+        return False
+
+    @property
     def prediction_range(self) -> tuple[float, float]:
         """``(lowest, highest)`` depth (metres) the output can take; default ``(min_depth,
         max_depth)``. Training reports the share of predicted pixels at these bounds

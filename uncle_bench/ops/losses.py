@@ -57,6 +57,7 @@ from pydantic import (
 from uncle_bench.core.interfaces import DepthModel
 from uncle_bench.core.options import check_per_setting, for_setting
 from uncle_bench.core.samples import Batch
+from uncle_bench.ops.box_filter import box_mean3
 from uncle_bench.ops.geometry import warp
 
 __all__ = [
@@ -84,7 +85,8 @@ SSIMPadding = Literal["reflect", "valid_nearest"]
 Normalisation = Literal["mean", "weight_sum"]
 
 
-def ssim(x: torch.Tensor, y: torch.Tensor, *, padding: Literal["reflect", "valid"] = "reflect") -> torch.Tensor:
+def ssim(x: torch.Tensor, y: torch.Tensor, *, padding: Literal["reflect", "valid"] = "reflect",
+         fast: bool = False) -> torch.Tensor:
     """SSIM map of ``x`` and ``y`` ``(N, C, H, W)`` (images in [0, 1]).
 
     Local statistics are 3 x 3 means:
@@ -92,20 +94,27 @@ def ssim(x: torch.Tensor, y: torch.Tensor, *, padding: Literal["reflect", "valid
     with ``s_x = E[x^2] - mu_x^2``, ``s_xy = E[xy] - mu_x mu_y``, ``C1 = 0.01^2``, ``C2 = 0.03^2``.
     ``padding="reflect"`` pads both images by 1 pixel (reflection) and returns ``(N, C, H, W)``;
     ``"valid"`` does not pad and returns ``(N, C, H-2, W-2)`` (KBNet's official SSIM).
+    ``fast``: the 3 x 3 means as separable box sums (:func:`~uncle_bench.ops.box_filter.box_mean3`,
+    equal to ``avg_pool2d`` to float32 rounding) instead of ``F.avg_pool2d``.
     """
     if padding == "reflect":
         x = F.pad(x, (1, 1, 1, 1), mode="reflect")
         y = F.pad(y, (1, 1, 1, 1), mode="reflect")
     elif padding != "valid":
         raise ValueError(f"ssim padding must be 'reflect' or 'valid', got {padding!r}")
-    mu_x = F.avg_pool2d(x, 3, 1)
-    mu_y = F.avg_pool2d(y, 3, 1)
-    sigma_x = F.avg_pool2d(x * x, 3, 1) - mu_x * mu_x
-    sigma_y = F.avg_pool2d(y * y, 3, 1) - mu_y * mu_y
-    sigma_xy = F.avg_pool2d(x * y, 3, 1) - mu_x * mu_y
+    mean = box_mean3 if fast else _avg_pool3
+    mu_x = mean(x)
+    mu_y = mean(y)
+    sigma_x = mean(x * x) - mu_x * mu_x
+    sigma_y = mean(y * y) - mu_y * mu_y
+    sigma_xy = mean(x * y) - mu_x * mu_y
     numerator = (2 * mu_x * mu_y + SSIM_C1) * (2 * sigma_xy + SSIM_C2)
     denominator = (mu_x * mu_x + mu_y * mu_y + SSIM_C1) * (sigma_x + sigma_y + SSIM_C2)
     return numerator / denominator
+
+
+def _avg_pool3(x: torch.Tensor) -> torch.Tensor:
+    return F.avg_pool2d(x, 3, 1)
 
 
 def _weighted_channel_sum(
@@ -153,8 +162,10 @@ def structure_loss(
     *,
     padding: SSIMPadding = "reflect",
     normalisation: Normalisation = "mean",
+    fast: bool = False,
 ) -> torch.Tensor:
-    """``mean_{n,h,w}( sum_c w clamp((1 - SSIM(Î, I)) / 2, 0, 1) )`` (scalar); see :func:`ssim`.
+    """``mean_{n,h,w}( sum_c w clamp((1 - SSIM(Î, I)) / 2, 0, 1) )`` (scalar); see :func:`ssim`
+    (``fast`` is its fast kernel).
 
     ``padding="reflect"``: the reflection-padded H x W SSIM map (VOICED, FusionNet, unified);
     ``"valid_nearest"``: the unpadded (H-2) x (W-2) map of ``clamp((1 - SSIM) / 2, 0, 1)``
@@ -162,10 +173,11 @@ def structure_loss(
     ``normalisation`` and the other arguments as :func:`color_loss`.
     """
     if padding == "reflect":
-        dissimilarity = torch.clamp((1.0 - ssim(reconstruction, target)) / 2.0, 0.0, 1.0)
+        dissimilarity = torch.clamp(
+            (1.0 - ssim(reconstruction, target, fast=fast)) / 2.0, 0.0, 1.0)
     elif padding == "valid_nearest":
         dissimilarity = torch.clamp(
-            (1.0 - ssim(reconstruction, target, padding="valid")) / 2.0, 0.0, 1.0
+            (1.0 - ssim(reconstruction, target, padding="valid", fast=fast)) / 2.0, 0.0, 1.0
         )
         dissimilarity = F.interpolate(dissimilarity, size=target.shape[-2:], mode="nearest")
     else:
@@ -469,6 +481,9 @@ def unsupervised_loss(
     with them: with ``pose_source="network"`` they are ``None`` there (the poses were the pose
     network's), so a model-specific term can use the same poses as the photometric terms.
 
+    A model whose ``fast_loss_kernels`` is true (:attr:`DepthModel.fast_loss_kernels`) gets the
+    SSIM's fast kernel (``structure_loss(..., fast=True)``); every other model the stock one.
+
     Returns:
         ``(total, terms, depth)``: ``total = sum(terms.values())`` (scalar), the named terms, and
         the predicted depth ``(N, 1, H, W)`` (metres) so a strategy can reuse it.
@@ -499,6 +514,7 @@ def unsupervised_loss(
     elif pose_source != "network":
         raise ValueError(f"pose_source must be 'network' or 'dataset', got {pose_source!r}")
     normalisation = variant.photometric_normalisation
+    fast_kernels = bool(getattr(model, "fast_loss_kernels", False))
     for i, source in enumerate((batch.prev, batch.next)):
         pose = model.forward_pose(image, source) if pose_source == "network" else given[i]
         reconstruction, inside = warp(source, depth, batch.intrinsics, pose)
@@ -509,7 +525,7 @@ def unsupervised_loss(
         color = color + color_loss(image, reconstruction, weight, normalisation=normalisation)
         structure = structure + structure_loss(
             image, reconstruction, weight, padding=variant.ssim_padding,
-            normalisation=normalisation,
+            normalisation=normalisation, fast=fast_kernels,
         )
 
     if outlier_removal:
