@@ -62,3 +62,25 @@ def test_strategies_of_several_distributions_are_refused(tmp_path):
     plan, registry = _plan(tmp_path, "mixed", strategies=["finetune", "mas"])
     with pytest.raises(PluginError, match="several distributions"):
         export_grid_bundles(plan, str(tmp_path / "none.sqlite"), tmp_path, registry=registry)
+
+
+def test_a_grid_that_changes_its_presets_settings_runs_custom_cells(tmp_path):
+    """``preset`` + ``set`` items that change a value setting (``eval.validation``) make custom
+    cells (preset null), as the bundle rules call them, every value kept; a free setting
+    (``train.log_every``) keeps the label."""
+    from uncle_bench.engine.config import preset_changes
+
+    base = {"models": ["scaffold-unet"], "strategies": ["finetune"], "seeds": [0],
+            "sequences": ["synthetic-nyu_v2-scannet-void"], "preset": "smoke"}
+    (tmp_path / "plain.yaml").write_text(yaml.safe_dump(base))
+    (tmp_path / "free.yaml").write_text(yaml.safe_dump({**base, "set": ["train.log_every=7"]}))
+    (tmp_path / "val.yaml").write_text(yaml.safe_dump({**base, "set": ["eval.validation=2"]}))
+    [plain] = plan_sweep(load_grid(tmp_path / "plain.yaml")).cells
+    [free] = plan_sweep(load_grid(tmp_path / "free.yaml")).cells
+    [val] = plan_sweep(load_grid(tmp_path / "val.yaml")).cells
+    assert plain.config.preset == "smoke" and free.config.preset == "smoke"
+    assert val.config.preset is None and val.config.eval.validation == 2
+    assert val.config.train == plain.config.train  # the preset's values, without its name
+    assert preset_changes(val.config) == []
+    labelled = val.config.model_copy(update={"preset": "smoke"})
+    assert preset_changes(labelled) == ["eval.validation = 2 (smoke: not set)"]

@@ -28,7 +28,9 @@ from uncle_bench.reporting.selection import (
     mean_ranks,
     rank_stability,
     ranks_table,
+    select_across_sequences,
     select_hyperparameters,
+    selection_table,
 )
 from uncle_bench.results.bundle import bundle_runs
 from uncle_bench.results.matrix import result_matrices
@@ -311,6 +313,42 @@ def test_ties_break_by_params_and_missing_validation_is_said_not_replaced():
     sels = select_hyperparameters(rows, val, runs + extra)
     assert sorted(s.seeds for s in sels) == [(0,), (0, 1), (7,)]
     assert [len(s.candidates) for s in sels] == [3, 1, 1]
+
+
+def test_one_value_across_sequences_minimises_the_mean_relative_validation_error():
+    """Indoors (errors ~300) lambda 100 wins by 10 %; outdoors (errors ~3000) lambda 1 wins by
+    5 %: the relative errors (1.0 + 1.05) / 2 < (1.1 + 1.0) / 2 pick 100, where summing the raw
+    errors would let the outdoor scale decide (1)."""
+    runs, rows, val = [], [], []
+    for sequence, scores in (("in", {1: 330.0, 100: 300.0}), ("out", {1: 3000.0, 100: 3150.0})):
+        for lam, v in scores.items():
+            rid = f"{sequence}-{lam}"
+            run = _run(rid, "ewc", {"lambda_ewc": lam}, 0, sequence=sequence)
+            run["data_fingerprints"] = {"d1": sequence, "d2": sequence}  # another data digest
+            runs.append(run)
+            rows += _rows(rid, [[200.0, 900.0], [250.0, 250.0]])
+            val += _rows(rid, [[100.0, 800.0], [v, v]])
+    # a strategy selected on one sequence only gets no across-sequence value
+    runs.append(_run("lwf-in", "lwf", {"lambda_lwf": 0.1}, 0, sequence="in"))
+    rows += _rows("lwf-in", [[200.0, 900.0], [250.0, 250.0]])
+    val += _rows("lwf-in", [[100.0, 800.0], [300.0, 300.0]])
+    sels = select_hyperparameters(rows, val, runs)
+    assert {s.sequence: s.selected.params for s in sels if s.strategy == "ewc"} == {
+        "in": {"lambda_ewc": 100}, "out": {"lambda_ewc": 1}}
+    [across] = select_across_sequences(sels)
+    assert (across.strategy, across.sequences, across.selected) == (
+        "ewc", ("in", "out"), {"lambda_ewc": 100})
+    assert across.relative == pytest.approx({"lambda_ewc=1": 1.05, "lambda_ewc=100": 1.025})
+    table = selection_table(sels)
+    both = table[table["sequence"] == "in + out"]
+    assert list(both["params"]) == ["lambda_ewc=1", "lambda_ewc=100"]
+    assert list(both["selected"]) == [False, True]
+    assert both["val_mean"].tolist() == pytest.approx([1.05, 1.025])
+    # a candidate missing on one sequence is not a candidate for all
+    [partial] = select_across_sequences([s for s in sels if s.sequence == "in"] + [
+        s for s in select_hyperparameters(rows, val, [r for r in runs if r["id"] != "out-100"])
+        if s.sequence == "out"])
+    assert partial.selected == {"lambda_ewc": 1} and list(partial.relative) == ["lambda_ewc=1"]
 
 
 # --------------------------------------------------------------------------------------------

@@ -15,14 +15,12 @@ import re
 from typing import Any, Mapping, Sequence
 
 from uncle_bench.core.registry import PluginError, Registries
-from uncle_bench.engine.config import PRESETS, RunConfig, build_config
+from uncle_bench.engine.config import PRESETS, RunConfig, preset_changes
 from uncle_bench.engine.sanitize import stored_config
 from uncle_bench.results.bundle import Bundle, BundleError
 
 __all__ = ["check_bundle", "run_label", "run_name"]
 
-#: settings a run under a preset may change (they change no value)
-_FREE_FIELDS = re.compile(r"^(train(\.per_setting\.[^.]+)?\.log_every|data\.num_workers)$")
 #: problems named in one error (the others counted)
 _MAX_PROBLEMS = 6
 
@@ -37,26 +35,6 @@ def run_label(run: Mapping[str, Any]) -> str:
     return f"run {run['run_id']} ({run_name(run)})"
 
 
-def _leaves(obj: Any, prefix: str = "") -> dict[str, Any]:
-    """``{"train.batch_size": 4, ...}``: every value of nested mappings by its dotted path."""
-    if isinstance(obj, Mapping) and obj:
-        return {k: v for key, item in obj.items()
-                for k, v in _leaves(item, f"{prefix}.{key}" if prefix else str(key)).items()}
-    return {prefix: obj}
-
-
-def _protocol(config: RunConfig) -> dict[str, Any]:
-    """What a preset fixes: the config's identity without the cell (model name, strategy,
-    sequence, seed, preset), the dataset roots and the fields that change no value."""
-    data = config.identity()
-    for key in ("strategy", "sequence", "seed", "preset"):
-        data.pop(key, None)
-    data["model"].pop("name", None)
-    data["data"]["datasets"] = {name: d["options"] for name, d in data["data"]["datasets"].items()
-                                if d.get("options")}
-    return {k: v for k, v in _leaves(data).items() if not _FREE_FIELDS.match(k)}
-
-
 def _preset_problems(config: RunConfig) -> list[str]:
     """A preset that is not this harness's, or the settings of it that ``config`` changes."""
     preset = config.preset
@@ -65,15 +43,7 @@ def _preset_problems(config: RunConfig) -> list[str]:
     if preset not in PRESETS:
         return [f"field preset: {preset!r} is not a preset of this uncle-bench "
                 f"({', '.join(PRESETS)})"]
-    cell = {"model": {"name": config.model.name}, "strategy": config.strategy.model_dump(),
-            "sequence": config.sequence, "seed": config.seed}
-    expected, ours = _protocol(build_config(preset=preset, overrides=cell)), _protocol(config)
-
-    def shown(values: dict[str, Any], key: str) -> str:
-        return repr(values[key]) if key in values else "not set"
-
-    changed = [f"{k} = {shown(ours, k)} ({preset}: {shown(expected, k)})"
-               for k in sorted(set(expected) | set(ours)) if expected.get(k) != ours.get(k)]
+    changed = preset_changes(config)
     if not changed:
         return []
     more = f" and {len(changed) - 3} more" if len(changed) > 3 else ""

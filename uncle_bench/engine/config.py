@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
+import re
 import typing
 from pathlib import Path
 from typing import Any, Literal, Mapping
@@ -426,3 +427,51 @@ def build_config(
         return RunConfig.model_validate(data)
     except ValidationError as exc:
         raise ConfigError(_format_error(exc, ", ".join(sources) or "defaults")) from None
+
+
+# --------------------------------------------------------------------------------------------
+# What a run changes of its preset
+# --------------------------------------------------------------------------------------------
+
+#: settings a run under a preset may change (they change no value)
+_FREE_FIELDS = re.compile(r"^(train(\.per_setting\.[^.]+)?\.log_every|data\.num_workers)$")
+
+
+def _leaves(obj: Any, prefix: str = "") -> dict[str, Any]:
+    """``{"train.batch_size": 4, ...}``: every value of nested mappings by its dotted path."""
+    if isinstance(obj, Mapping) and obj:
+        return {k: v for key, item in obj.items()
+                for k, v in _leaves(item, f"{prefix}.{key}" if prefix else str(key)).items()}
+    return {prefix: obj}
+
+
+def _protocol(config: RunConfig) -> dict[str, Any]:
+    """What a preset fixes: the config's identity without the cell (model name, strategy,
+    sequence, seed, preset), the dataset roots and the fields that change no value."""
+    data = config.identity()
+    for key in ("strategy", "sequence", "seed", "preset"):
+        data.pop(key, None)
+    data["model"].pop("name", None)
+    data["data"]["datasets"] = {name: d["options"] for name, d in data["data"]["datasets"].items()
+                                if d.get("options")}
+    return {k: v for k, v in _leaves(data).items() if not _FREE_FIELDS.match(k)}
+
+
+def preset_changes(config: RunConfig) -> list[str]:
+    """The settings of ``config.preset`` that ``config`` changes, as ``"key = ours (preset:
+    theirs)"`` (sorted; empty without a preset or when it changes none). A run under a preset
+    keeps every setting that can change a value (train, loss, data and eval settings, model
+    options; not ``train.log_every`` or ``data.num_workers``): one that changes them is a custom
+    run, preset null (the bundle rules, :mod:`uncle_bench.engine.bundle_labels`)."""
+    preset = config.preset
+    if preset is None or preset not in PRESETS:
+        return []
+    cell = {"model": {"name": config.model.name}, "strategy": config.strategy.model_dump(),
+            "sequence": config.sequence, "seed": config.seed}
+    expected, ours = _protocol(build_config(preset=preset, overrides=cell)), _protocol(config)
+
+    def shown(values: dict[str, Any], key: str) -> str:
+        return repr(values[key]) if key in values else "not set"
+
+    return [f"{k} = {shown(ours, k)} ({preset}: {shown(expected, k)})"
+            for k in sorted(set(expected) | set(ours)) if expected.get(k) != ours.get(k)]

@@ -29,6 +29,7 @@ from uncle_bench.engine.config import (
     build_config,
     deep_merge,
     load_config_file,
+    preset_changes,
     stable_hash,
 )
 
@@ -158,9 +159,17 @@ def cell_run_id(config: RunConfig, num_threads: int) -> str:
     return str(uuid.UUID(digest[:32]))
 
 
+def custom_run(config: RunConfig) -> RunConfig:
+    """``config`` without its preset label (a custom run: preset null), every value kept."""
+    return RunConfig.model_validate({**config.model_dump(mode="json"), "preset": None})
+
+
 def expand_grid(grid: GridSpec, registry: Registries) -> list[Cell]:
     """Every cell of ``grid`` as a validated :class:`RunConfig`, in grid order (models, then
-    strategies and their settings, sequences, seeds)."""
+    strategies and their settings, sequences, seeds). A cell whose base ``config``,
+    ``config_file`` or ``set`` items change a setting of the grid's ``preset`` that can change a
+    value (:func:`~uncle_bench.engine.config.preset_changes`) is a custom run, preset null, as
+    the bundle rules have it (``leaderboard/selection.yaml``'s ``eval.validation``)."""
     cells: list[Cell] = []
     seen: set[str] = set()
     for model in grid.model_specs():
@@ -171,6 +180,8 @@ def expand_grid(grid: GridSpec, registry: Registries) -> list[Cell]:
                         overrides = deep_overrides(grid, model, strategy.name, params, sequence, seed)
                         config = build_config(preset=grid.preset, config_file=grid.config_file,
                                               overrides=overrides, set_items=grid.set)
+                        if preset_changes(config):
+                            config = custom_run(config)
                         datasets = list(registry.sequence(config.sequence))
                         registry.model(config.model.name)
                         registry.strategy(config.strategy.name)

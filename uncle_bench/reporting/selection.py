@@ -26,6 +26,15 @@ metric, mean ± sd over its seeds), which value won, and every candidate's :math
 sample sd. A group in which a candidate lacks a validation score for a seed (runs made with
 ``eval.validation=0``) selects nothing and says so: the evaluation split is never the fallback.
 
+**Across sequences** (:func:`select_across_sequences`). One value per strategy for every
+sequence: over the selections of one model, strategy and setup apart from the data (preset,
+thread count, harness and protocol versions) on several sequences, each candidate params present
+in all of them scores its *relative validation error*
+:math:`R(c) = \frac{1}{|Q|}\sum_{q\in Q} \bar V_q(c) / \min_{c'} \bar V_q(c')` over the
+sequences :math:`Q` (1 = the best on every sequence), so a sequence's error scale (millimetres
+outdoors against indoors) does not weigh in; the lowest :math:`R` wins (ties as above). Groups
+that selected nothing stay out.
+
 **Rank stability** (:func:`rank_stability`). For one model and sequence (and setup), the
 *entries* are the strategies (each configuration a strategy was run with is an entry of its own,
 e.g. ``ewc[lambda_ewc=100]``) and :math:`S` the seeds every entry has. Per seed
@@ -80,6 +89,8 @@ __all__ = [
     "RankStability",
     "validation_score",
     "select_hyperparameters",
+    "AcrossSelection",
+    "select_across_sequences",
     "kendall_tau",
     "mean_ranks",
     "rank_stability",
@@ -271,6 +282,67 @@ def _select(model, strategy, sequence, setup, seeds, metric, criterion, candidat
     return selection(winner, evaluation, note)
 
 
+@dataclass(frozen=True)
+class AcrossSelection:
+    """One value of a strategy's params for several sequences (module docstring):
+    ``relative`` maps each candidate's label to :math:`R(c)`, ``selected`` the winner's params
+    (``None`` with a ``note`` when no candidate is in every sequence's group)."""
+
+    model: str
+    strategy: str
+    sequences: tuple[str, ...]
+    preset: str | None
+    criterion: str
+    relative: dict[str, float]
+    params: dict[str, dict[str, Any]]
+    selected: dict[str, Any] | None
+    note: str = ""
+
+    @property
+    def label(self) -> str:
+        return "{}" if self.selected is None else _params_label(self.selected)
+
+
+def select_across_sequences(selections: Iterable[Selection]) -> list[AcrossSelection]:
+    """Per (model, strategy, setup apart from the data) with selections on two or more
+    sequences: the params with the lowest mean relative validation error (module docstring)."""
+    groups: dict[tuple, list[Selection]] = {}
+    for sel in selections:
+        if sel.selected is None:
+            continue
+        setup = sel.setup
+        key = (sel.model, sel.strategy, setup.harness_version, setup.protocol_version,
+               setup.preset, setup.num_threads, sel.metric, sel.criterion)
+        groups.setdefault(key, []).append(sel)
+    out = []
+    for (model, strategy, _h, _p, preset, _t, metric, criterion), sels in groups.items():
+        sequences = tuple(sorted({s.sequence for s in sels}))
+        if len(sequences) < 2:
+            continue
+        crit = f"val_{criterion}_{metric} / best, mean over sequences"
+        per_seq: dict[str, dict[str, float]] = {}
+        params: dict[str, dict[str, Any]] = {}
+        for sel in sels:
+            best = min(c.validation.mean for c in sel.candidates)
+            for c in sel.candidates:
+                per_seq.setdefault(_canonical(c.params), {})[sel.sequence] = c.validation.mean / best
+                params[_canonical(c.params)] = c.params
+        shared = {k: v for k, v in per_seq.items() if len(v) == len(sequences)}
+        relative = {_params_label(params[k]): float(np.mean(list(v.values())))
+                    for k, v in sorted(shared.items(),
+                                       key=lambda kv: _params_order(params[kv[0]]))}
+        if not shared:
+            out.append(AcrossSelection(model, strategy, sequences, preset, crit, {}, {}, None,
+                                       "no candidate was run on every sequence"))
+            continue
+        winner = min(shared, key=lambda k: (float(np.mean(list(shared[k].values()))),
+                                            _params_order(params[k])))
+        out.append(AcrossSelection(model, strategy, sequences, preset, crit, relative,
+                                   {_params_label(params[k]): params[k] for k in shared},
+                                   params[winner]))
+    return out
+
+
 # --------------------------------------------------------------------------------------------
 # Rank stability
 # --------------------------------------------------------------------------------------------
@@ -407,7 +479,11 @@ _SHORT = {"average_forgetting_pct": "af", "average_performance": "ap", "spto": "
 def selection_table(selections: Iterable[Selection]) -> pd.DataFrame:
     """One row per candidate: its group, params, validation mean and sd, ``selected``; the
     selected row also carries the evaluation numbers ``eval_<af|ap|spto>_<metric>`` (mean over
-    seeds) and ``..._sd``; ``note`` says why a group selected nothing."""
+    seeds) and ``..._sd``; ``note`` says why a group selected nothing. Then, where a strategy
+    was selected on two or more sequences, a row per candidate of
+    :func:`select_across_sequences` (``sequence`` the sequences joined by ``" + "``,
+    ``val_mean`` its relative validation error, ``selected`` the one value for all)."""
+    selections = list(selections)
     records = []
     eval_keys = [f"{cl}.{m}" for m in METRICS for cl in CL_METRICS]
     for sel in selections:
@@ -426,7 +502,17 @@ def selection_table(selections: Iterable[Selection]) -> pd.DataFrame:
                 record[f"eval_{_SHORT[cl]}_{metric}"] = agg.mean if agg else math.nan
                 record[f"eval_{_SHORT[cl]}_{metric}_sd"] = agg.sd if agg else math.nan
             records.append(record)
-    return pd.DataFrame.from_records(records)
+    columns = list(records[0]) if records else None
+    for across in select_across_sequences(selections):
+        for label, value in (across.relative.items() or [("{}", math.nan)]):
+            records.append({
+                "model": across.model, "strategy": across.strategy,
+                "sequence": " + ".join(across.sequences), "preset": across.preset, "seeds": "",
+                "params": label, "criterion": across.criterion, "val_mean": value,
+                "val_sd": math.nan, "selected": across.selected is not None
+                and across.params.get(label) == across.selected, "note": across.note,
+            })
+    return pd.DataFrame.from_records(records, columns=columns)
 
 
 RANKS_COLUMNS = [
@@ -487,4 +573,11 @@ def format_selections(selections: Iterable[Selection]) -> list[str]:
         lines.append(head + f"{what} ({crit}: {cands}); evaluation "
                      f"AP {sel.metric} {ap.format('.1f') if ap else 'nan'}, AF {sel.metric} "
                      f"{af.format('.2f') if af else 'nan'} %")
+    for across in select_across_sequences(selections):
+        head = f"{across.model}/{across.strategy}/{' + '.join(across.sequences)}: "
+        if across.selected is None:
+            lines.append(head + across.note)
+            continue
+        cands = ", ".join(f"{k} {v:.3f}" for k, v in across.relative.items())
+        lines.append(head + f"one value for all: {across.label} ({across.criterion}: {cands})")
     return lines
