@@ -26,6 +26,9 @@ w_smooth 2.0; ours: ``loss.variant=official``, the paper preset's), backward, Ad
 code's two optimisers, our one over both networks). Inference: eval mode, no gradients, the
 depth forward on the batch, per frame. Reported: median and minimum wall seconds, and CPU
 seconds (``time.process_time``; on a shared machine the CPU time is the steadier figure).
+``--flops`` also counts each side's FLOPs of one training step (``FlopCounterMode``: convolutions
+and matrix products, forward and backward; SciPy scaffolding is not counted), the floor a
+convolution-bound step cannot go under at equal kernel speed.
 
 Our side runs with the models' default paths (``paths`` option, ``plugins/models/settings.py``):
 its training steps on the fast kernels, its inference on the exact path (the official function
@@ -148,7 +151,7 @@ def parse_ours_options(items: list[str]) -> dict:
 
 
 def worker(row: str, official: Path, batch: int, repeats: int, warmup: int,
-           ours_options: dict | None = None) -> dict:
+           ours_options: dict | None = None, flops: bool = False) -> dict:
     import torch
 
     from uncle_bench.ops.losses import LossWeights, unsupervised_loss
@@ -215,6 +218,15 @@ def worker(row: str, official: Path, batch: int, repeats: int, warmup: int,
               "batch": batch, "threads": torch.get_num_threads(), "repeats": repeats,
               "warmup": warmup, "ours_options": dict(ours_options or {}),
               "ours_paths": ours.options.paths.model_dump()}
+    if flops:  # one untimed training step of each side under torch's FLOP counter
+        from torch.utils.flop_counter import FlopCounterMode
+
+        theirs.train()
+        ours.train()
+        for side, fn in (("official", step_theirs), ("ours", step_ours)):
+            with FlopCounterMode(display=False) as counter:
+                fn()
+            result[f"{side}_step_gflop"] = counter.get_total_flops() / 1e9
     for phase, pair in (("step", (step_theirs, step_ours)), ("infer", (infer_theirs, infer_ours))):
         if phase == "step":
             theirs.train()
@@ -275,6 +287,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=None, help="also write the results as JSON")
     ap.add_argument("--ours-option", action="append", default=[], metavar="KEY=VALUE",
                     help="a model option of our side (repeatable), e.g. fast_backward=true")
+    ap.add_argument("--flops", action="store_true",
+                    help="also count each side's FLOPs of one training step (FlopCounterMode)")
     ap.add_argument("--table-from", type=Path, default=None, metavar="JSON",
                     help="print the table of earlier --json files (comma list) and exit")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
@@ -289,7 +303,8 @@ def main(argv: list[str] | None = None) -> int:
 
         torch.set_num_threads(args.threads)
         print(json.dumps(worker(args.worker, args.official.resolve(), args.batch, args.repeats,
-                                args.warmup, parse_ours_options(args.ours_option))))
+                                args.warmup, parse_ours_options(args.ours_option),
+                                flops=args.flops)))
         return 0
     if args.extract_from is not None:
         extract(args.extract_from, args.official)
@@ -313,6 +328,7 @@ def main(argv: list[str] | None = None) -> int:
                str(args.official.resolve()), "--batch", str(args.batch), "--repeats",
                str(args.repeats), "--warmup", str(args.warmup), "--threads", str(args.threads)]
         cmd += [f"--ours-option={item}" for item in args.ours_option]
+        cmd += ["--flops"] if args.flops else []
         proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
         if proc.returncode != 0:
             print(f"{row}: failed\n{proc.stderr[-3000:]}", file=sys.stderr)
@@ -321,7 +337,9 @@ def main(argv: list[str] | None = None) -> int:
         results.append(r)
         print(f"{row}: step {r['official_step_median']:.2f} / {r['ours_step_median']:.2f} s, "
               f"infer {r['official_infer_median']:.0f} / {r['ours_infer_median']:.0f} ms "
-              f"(official / ours; load {os.getloadavg()[0]:.1f})", flush=True)
+              f"(official / ours; load {os.getloadavg()[0]:.1f})"
+              + (f"; step GFLOP {r['official_step_gflop']:.1f} / {r['ours_step_gflop']:.1f}"
+                 if "ours_step_gflop" in r else ""), flush=True)
     print()
     print(format_table(results))
     print("(median of wall seconds per step and ms per frame; CPU: median CPU time of this process)")
