@@ -66,3 +66,29 @@ def test_the_committed_board_grid_gives_the_demo_the_selected_strengths():
     assert set(params) == {"ewc", "lwf", "ancl"}
     assert params["ewc"] == {"lambda_ewc": 10000}
     assert params["ancl"] == {"lambda_ewc": 10000, "lambda_aux": 5000}
+
+
+def test_the_board_uses_the_values_selected_across_the_two_selection_sequences():
+    """leaderboard/selection/selection.csv (``report --table selection`` of the selection runs)
+    picks one value per strategy over both sequences (rows ``A + B``); the board's grid and the
+    demo use exactly those."""
+    import csv
+    import json
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "leaderboard" / "selection"
+    rows = list(csv.DictReader((root / "selection.csv").open()))
+    across = {r["strategy"]: r["params"] for r in rows
+              if " + " in r["sequence"] and r["selected"] == "True"}
+    assert set(across) == {"ewc", "lwf", "ancl"}
+    assert {r["sequence"] for r in rows if " + " in r["sequence"]} == {
+        "synthetic-kitti-waymo-vkitti + synthetic-nyu_v2-scannet-void"}
+    board = reference_strategy_params(model="scaffold-unet", preset="quick")
+    for strategy, label in across.items():
+        assert ",".join(f"{k}={v}" for k, v in sorted(board[strategy].items())) == label
+    # the selection runs are committed as custom bundles (their preset changed eval.validation)
+    bundles = sorted((root / "bundles").glob("*.json"))
+    assert len(bundles) == 16
+    runs = [run for b in bundles for run in json.loads(b.read_text())["runs"]]
+    assert {r["preset"] for r in runs} == {None}
+    assert {r["config"]["eval"]["validation"] for r in runs} == {32}
