@@ -194,6 +194,27 @@ def test_a_same_host_lease_whose_process_is_gone_or_reused_is_taken_over_at_once
         store.close()
 
 
+def test_a_claim_never_resurrects_a_run_completed_under_it(tmp_path):
+    """The race CI hit (test_postgres, three drivers): a claimer read a run as ``running``, its
+    holder then completed it and released the lease, and the claim took the free lease back to
+    ``running``. The claim checks ``complete`` in the same statement now."""
+    store = ResultStore(str(tmp_path / "r.sqlite"))
+    try:
+        run = _bare_run(store)
+        store.acquire_lease(run, "holder:1:a", stale_after_s=120)
+        store.finish_run(run, "complete", 1.0, lease_owner="holder:1:a")
+        with pytest.raises(LeaseError, match="is complete"):
+            store.acquire_lease(run, "claimer:2:b", 120, unless_complete=True)
+        assert store.run(run)["status"] == "complete" and store.run(run)["lease_owner"] is None
+        assert store.claim_run(run, "claimer:2:b", 120)[0] == "complete"
+        assert store.run(run)["status"] == "complete"
+        # a resume (no unless_complete) still leases a complete run, as before
+        store.acquire_lease(run, "resumer:3:c", 120)
+        assert store.run(run)["lease_owner"] == "resumer:3:c"
+    finally:
+        store.close()
+
+
 # --------------------------------------------------------------------------------------------
 # 2. The database goes away during a run
 # --------------------------------------------------------------------------------------------

@@ -41,6 +41,7 @@ from sqlalchemy import (
     or_,
     select,
     text,
+    true,
     update,
 )
 from sqlalchemy.engine import make_url
@@ -544,12 +545,14 @@ class ResultStore:
             return "new", []
         except IntegrityError:
             pass
-        run = self.run(run_id)
-        if run is not None and run["status"] == "complete":
-            return "complete", self.stages(run_id)
         try:
-            self.acquire_lease(run_id, owner, stale_after_s)
+            # never a complete run: its holder may complete and release it between a read of
+            # its status and this claim (the lease is then free), which must not resurrect it
+            self.acquire_lease(run_id, owner, stale_after_s, unless_complete=True)
         except LeaseError:
+            run = self.run(run_id)
+            if run is not None and run["status"] == "complete":
+                return "complete", self.stages(run_id)
             return "held", []
         return "resumed", self.stages(run_id)
 
@@ -563,18 +566,21 @@ class ResultStore:
 
     # -- leases -------------------------------------------------------------------------------
 
-    def acquire_lease(self, run_id: str, owner: str, stale_after_s: float) -> None:
+    def acquire_lease(self, run_id: str, owner: str, stale_after_s: float, *,
+                      unless_complete: bool = False) -> None:
         """Take the lease of ``run_id`` for ``owner`` and mark it ``running``, atomically: only
         if no one holds it, its holder's heartbeat is older than ``stale_after_s`` (a crashed
         process elsewhere), or its holder is a process of this host that is gone
         (:func:`~uncle_bench.core.liveness.holder_gone`: taken over at once). Raises
-        :class:`LeaseError` naming the holder otherwise."""
+        :class:`LeaseError` naming the holder otherwise. With ``unless_complete``, a run whose
+        status is ``complete`` is never taken (checked in the same statement; LeaseError)."""
         now = _now()
         stale = now - dt.timedelta(seconds=stale_after_s)
+        open_run = (Run.status != "complete") if unless_complete else true()
         with self.engine.begin() as conn:
             done = conn.execute(
                 update(Run)
-                .where(Run.id == run_id)
+                .where(Run.id == run_id, open_run)
                 .where(or_(Run.lease_owner.is_(None), Run.lease_owner == owner,
                            Run.lease_heartbeat.is_(None), Run.lease_heartbeat < stale))
                 .values(lease_owner=owner, lease_heartbeat=now, status="running")
@@ -584,11 +590,13 @@ class ResultStore:
         run = self.run(run_id)
         if run is None:
             raise KeyError(f"no run {run_id!r} in {self.shown}")
+        if unless_complete and run["status"] == "complete":
+            raise LeaseError(f"run {run_id} is complete")
         holder = run["lease_owner"]
         if holder_gone(holder):
             with self.engine.begin() as conn:  # only while that dead holder still has it
                 done = conn.execute(
-                    update(Run).where(Run.id == run_id).where(Run.lease_owner == holder)
+                    update(Run).where(Run.id == run_id, open_run).where(Run.lease_owner == holder)
                     .values(lease_owner=owner, lease_heartbeat=now, status="running")
                 ).rowcount
             if done == 1:
