@@ -195,9 +195,9 @@ def test_a_same_host_lease_whose_process_is_gone_or_reused_is_taken_over_at_once
 
 
 def test_a_claim_never_resurrects_a_run_completed_under_it(tmp_path):
-    """The race CI hit (test_postgres, three drivers): a claimer read a run as ``running``, its
-    holder then completed it and released the lease, and the claim took the free lease back to
-    ``running``. The claim checks ``complete`` in the same statement now."""
+    """A claim of a run that its holder has completed and released answers ``complete`` and
+    leaves the run complete: the lease update checks the status in the same statement, so a
+    claimer that read ``running`` just before cannot set a finished run back to running."""
     store = ResultStore(str(tmp_path / "r.sqlite"))
     try:
         run = _bare_run(store)

@@ -349,6 +349,14 @@ def test_one_value_across_sequences_minimises_the_mean_relative_validation_error
         s for s in select_hyperparameters(rows, val, [r for r in runs if r["id"] != "out-100"])
         if s.sequence == "out"])
     assert partial.selected == {"lambda_ewc": 1} and list(partial.relative) == ["lambda_ewc=1"]
+    # two seed sets on one sequence: no single score per sequence, nothing chosen, said so
+    extra = _run("in-100-s1", "ewc", {"lambda_ewc": 100}, 1, sequence="in")
+    extra["data_fingerprints"] = {"d1": "in", "d2": "in"}
+    more = select_hyperparameters(rows + _rows("in-100-s1", [[200.0, 900.0], [250.0, 250.0]]),
+                                  val + _rows("in-100-s1", [[100.0, 800.0], [300.0, 300.0]]),
+                                  runs + [extra])
+    [clash] = [a for a in select_across_sequences(more) if a.strategy == "ewc"]
+    assert clash.selected is None and "several selections on in" in clash.note
 
 
 # --------------------------------------------------------------------------------------------

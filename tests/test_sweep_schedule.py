@@ -86,7 +86,7 @@ def test_the_overall_progress_line_counts_tasks_and_scales_the_eta_by_cost():
 
 def test_a_reuse_that_had_to_train_counts_its_training_cost_in_the_eta():
     # a stage planned as a cache reuse (cost 3) that trained (cost 300): the total grows by the
-    # difference, so the ETA is not 100x too long (seen after a killed sweep lost a cache entry)
+    # difference, so the ETA is not 100x too long
     now = [0.0]
     progress = GridProgress(None, clock=lambda: now[0])
     for cost in (3.0, 300.0):

@@ -57,9 +57,7 @@ class PaperModel(DepthModel):
     def fast_loss_kernels(self) -> bool:
         """The shared loss's fast kernels follow the ``paths`` option: on in training (fast by
         default), off in evaluation (exact by default)."""
-        options = getattr(self, "options", None)
-        paths = getattr(options, "paths", None)
-        return bool(paths is not None and paths.fast(self.training))
+        return self.options.paths.fast(self.training)
 
     # -- output range -------------------------------------------------------------------------
 

@@ -117,9 +117,9 @@ class Paths(Options):
     @computed_field  # type: ignore[prop-decorator]
     @property
     def fast_kernels(self) -> int:
-        """The revision of the fast kernels (read-only, in every result's identity): 2 since the
-        SSIM's box means joined them, so a result trained on revision 1 is never reused for one
-        on revision 2."""
+        """The revision of the fast kernels' arithmetic (read-only). It is in every result's
+        identity, so a result of another revision is never reused for, or averaged with, one of
+        this revision."""
         return FAST_KERNELS_REVISION
 
 

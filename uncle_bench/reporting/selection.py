@@ -33,7 +33,8 @@ in all of them scores its *relative validation error*
 :math:`R(c) = \frac{1}{|Q|}\sum_{q\in Q} \bar V_q(c) / \min_{c'} \bar V_q(c')` over the
 sequences :math:`Q` (1 = the best on every sequence), so a sequence's error scale (millimetres
 outdoors against indoors) does not weigh in; the lowest :math:`R` wins (ties as above). Groups
-that selected nothing stay out.
+that selected nothing stay out; a sequence with several selections (other seed sets or
+configurations) makes the strategy choose nothing, and say so.
 
 **Rank stability** (:func:`rank_stability`). For one model and sequence (and setup), the
 *entries* are the strategies (each configuration a strategy was run with is an entry of its own,
@@ -320,6 +321,12 @@ def select_across_sequences(selections: Iterable[Selection]) -> list[AcrossSelec
         if len(sequences) < 2:
             continue
         crit = f"val_{criterion}_{metric} / best, mean over sequences"
+        twice = sorted({s.sequence for s in sels if sum(t.sequence == s.sequence for t in sels) > 1})
+        if twice:  # several seed sets (or configurations) on one sequence: no one score each
+            out.append(AcrossSelection(model, strategy, sequences, preset, crit, {}, {}, None,
+                                       f"several selections on {', '.join(twice)} (other seed "
+                                       "sets or configurations): none chosen for all"))
+            continue
         per_seq: dict[str, dict[str, float]] = {}
         params: dict[str, dict[str, Any]] = {}
         for sel in sels:
