@@ -269,16 +269,17 @@ def _kbnet_step(setting, batch, **options):
     return _paper_step("kbnet", setting, batch, **options)
 
 
-def _assert_steps_close(fast, exact, min_gradients):
+def _assert_steps_close(fast, exact, min_gradients, grad_atol=1e-5):
     """Two training steps (``_paper_step``) on different paths: loss, depth and every parameter
-    gradient equal to float32 rounding, and not all gradients bit for bit (another path)."""
+    gradient equal to float32 rounding (``grad_atol`` times the gradient's largest magnitude), and
+    not all gradients bit for bit (another path)."""
     (t1, d1, g1), (t2, d2, g2) = fast, exact
     torch.testing.assert_close(t1, t2, rtol=1e-5, atol=0)
     torch.testing.assert_close(d1, d2, rtol=1e-5, atol=1e-6 * float(d2.abs().max()))
     assert set(g1) == set(g2) and len(g1) > min_gradients
     for key in g2:
         scale = float(g2[key].abs().max())
-        torch.testing.assert_close(g1[key], g2[key], rtol=1e-4, atol=1e-5 * scale + 1e-12,
+        torch.testing.assert_close(g1[key], g2[key], rtol=1e-4, atol=grad_atol * scale + 1e-12,
                                    msg=lambda m, k=key: f"{k}: {m}")
     assert not all(torch.equal(g1[k], g2[k]) for k in g2)
 
@@ -459,17 +460,184 @@ def _paper_step(name, setting, batch, **options):
         n: p.grad for n, p in model.named_parameters() if p.grad is not None}
 
 
-@pytest.mark.parametrize("name", ["voiced", "fusionnet"])
 @pytest.mark.parametrize("setting", ["indoor", "outdoor"])
-def test_voiced_and_fusionnet_fast_training_steps_equal_the_exact_path(name, setting):
+def test_fusionnet_fast_training_step_equals_the_exact_path(setting):
     """A whole training step on the default (fast) training path against one forced onto the
     exact path: loss, depth and every parameter gradient equal to float32 rounding, not bit for
     bit."""
     from tests.test_official_losses import make_batch
 
     batch = make_batch(setting, masked=False)
-    _assert_steps_close(_paper_step(name, setting, batch),
-                        _paper_step(name, setting, batch, **EXACT_TRAINING), min_gradients=40)
+    _assert_steps_close(_paper_step("fusionnet", setting, batch),
+                        _paper_step("fusionnet", setting, batch, **EXACT_TRAINING),
+                        min_gradients=40)
+
+
+def _in_float64(batch):
+    import dataclasses
+
+    return dataclasses.replace(batch, **{
+        f.name: getattr(batch, f.name).double() for f in dataclasses.fields(batch)
+        if isinstance(getattr(batch, f.name), torch.Tensor)
+        and getattr(batch, f.name).is_floating_point()})
+
+
+def _worst_error(grads, ref):
+    """The largest gradient error against ``ref``, relative to each tensor's largest magnitude."""
+    return max(float((grads[k].double() - ref[k]).abs().max() / ref[k].abs().max()) for k in ref)
+
+
+@pytest.mark.parametrize("setting", ["indoor", "outdoor"])
+def test_voiced_fast_training_step_computes_the_exact_function(setting):
+    """VOICED's fast path (channels-last on the CPU) computes the exact path's function: in
+    float64 the two steps agree to 1e-9 (loss, depth, every gradient). In float32 its gradients
+    are as close to the float64 ones as the exact path's own are (within 2x of the exact path's
+    worst error, a few 1e-3 of a tensor's largest magnitude for the ill-conditioned pose
+    gradients): oneDNN's channels-last kernels are about ten times less accurate per convolution
+    than its blocked NCHW ones (1.4e-6 to 2.9e-6 relative against float64, against 2e-7 to
+    3e-7), so the float32 fast path is not held to the exact one's bits."""
+    from tests.test_official_losses import make_batch
+
+    batch = make_batch(setting, masked=False)
+
+    def step(batch, dtype, **options):
+        from uncle_bench.ops.losses import LossWeights, unsupervised_loss
+
+        torch.manual_seed(0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            model = build_voiced(setting, **options).to(dtype).train()
+            total, _, depth = unsupervised_loss(model, batch, LossWeights(variant="official"))
+        total.backward()
+        return total.detach(), depth.detach(), {
+            n: p.grad for n, p in model.named_parameters() if p.grad is not None}
+
+    wide = _in_float64(batch)
+    t_fast, d_fast, g_fast = step(wide, torch.float64)
+    t_ref, d_ref, g_ref = step(wide, torch.float64, **EXACT_TRAINING)
+    torch.testing.assert_close(t_fast, t_ref, rtol=1e-12, atol=0)
+    torch.testing.assert_close(d_fast, d_ref, rtol=1e-12, atol=1e-12)
+    assert set(g_fast) == set(g_ref) and len(g_ref) > 40
+    assert _worst_error(g_fast, g_ref) < 1e-9
+
+    t32_fast, d32_fast, g32_fast = step(batch, torch.float32)
+    t32_exact, d32_exact, g32_exact = step(batch, torch.float32, **EXACT_TRAINING)
+    torch.testing.assert_close(t32_fast, t32_exact, rtol=1e-5, atol=0)
+    torch.testing.assert_close(d32_fast, d32_exact, rtol=1e-5,
+                               atol=1e-6 * float(d32_exact.abs().max()))
+    exact_error = _worst_error(g32_exact, g_ref)
+    assert _worst_error(g32_fast, g_ref) <= 2 * exact_error + 1e-4
+    assert not all(torch.equal(g32_fast[k], g32_exact[k]) for k in g32_exact)
+
+
+# ------------------------------------------------------------------------------------------------
+# channels-last kernels (VOICED's fast path on the CPU)
+# ------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("shape, c_out, kernel, stride", [
+    ((2, 5, 9, 11), 7, 3, 1),     # few input channels: channels-last weight gradient
+    ((2, 6, 13, 10), 16, 7, 2),   # a pose network's first layer
+    ((2, 48, 9, 12), 20, 3, 2),   # 48 input channels: NCHW weight gradient
+    ((1, 64, 7, 5), 32, 1, 2),    # 1 x 1 stride 2
+    ((2, 64, 6, 7), 1, 3, 1),     # one output channel: channels-last weight gradient
+])
+def test_channels_last_conv_equals_the_stock_convolution(shape, c_out, kernel, stride):
+    """Forward and both gradients of :func:`channels_last_conv` equal ``F.conv2d``'s to float32
+    rounding, on both sides of the weight-gradient rule, odd sizes included; the output and the
+    input gradient are channels-last."""
+    from uncle_bench_plugins.models.kernels import (
+        _nchw_weight_grad_pays,
+        channels_last_conv,
+        to_channels_last,
+    )
+
+    g = torch.Generator().manual_seed(11)
+    x = torch.randn(shape, generator=g)
+    weight = torch.randn(c_out, shape[1], kernel, kernel, generator=g) * 0.1
+    padding = kernel // 2
+    xs = x.clone().requires_grad_(True)
+    ws = weight.clone().requires_grad_(True)
+    ref = torch.nn.functional.conv2d(xs, ws, stride=stride, padding=padding)
+    upstream = torch.randn(ref.shape, generator=g)
+    ref.backward(upstream)
+    xc = to_channels_last(x).requires_grad_(True)
+    wc = weight.clone().requires_grad_(True)
+    out = channels_last_conv(xc, wc, stride, padding)
+    out.backward(to_channels_last(upstream))
+    for t in (out, xc.grad):  # one output channel is both layouts at once
+        assert t.is_contiguous(memory_format=torch.channels_last)
+    expect_nchw = shape[1] >= 48 and c_out >= 16
+    assert _nchw_weight_grad_pays(xc, out, wc) == expect_nchw
+    for got, want in ((out, ref), (xc.grad, xs.grad), (wc.grad, ws.grad)):
+        torch.testing.assert_close(got, want, rtol=1e-5,
+                                   atol=1e-5 * float(want.detach().abs().max()))
+    torch.testing.assert_close(channels_last_conv(to_channels_last(x), weight, stride, padding),
+                               ref.detach(), rtol=1e-5, atol=1e-5 * float(ref.abs().max()))
+
+
+def test_the_nchw_weight_gradient_is_not_taken_for_operands_over_the_fresh_mapping_size():
+    from uncle_bench_plugins.models.kernels import _FRESH_MAPPING_BYTES, _nchw_weight_grad_pays
+
+    weight = torch.empty(64, 128, 3, 3)
+    fits = torch.empty(1, 128, 128, 128)  # 8 MiB
+    over = torch.empty(1, 128, 32 + 1, 2048)  # just over 32 MiB
+    assert over.numel() * 4 > _FRESH_MAPPING_BYTES >= fits.numel() * 4
+    assert _nchw_weight_grad_pays(fits, fits[:, :64], weight)
+    assert not _nchw_weight_grad_pays(over, fits[:, :64], weight)
+
+
+@pytest.mark.parametrize("shape", [(2, 16, 13, 16), (1, 5, 7, 9), (2, 64, 3, 5)])
+def test_channels_last_upsample2x_conv3x3_equals_the_stock_path(shape):
+    """The low-resolution up-sampling convolution of a channels-last input (parity-major
+    channels, :class:`_ParityInterleaveChannelsLast`): forward and both gradients equal nearest
+    2x up-sampling then a 3x3 convolution to float32 rounding; the output is channels-last."""
+    from uncle_bench_plugins.models.kernels import (
+        is_channels_last,
+        to_channels_last,
+        upsample2x_conv3x3,
+    )
+
+    g = torch.Generator().manual_seed(6)
+    x = torch.randn(shape, generator=g)
+    weight = torch.randn(6, shape[1], 3, 3, generator=g)
+    xs, ws = x.clone().requires_grad_(True), weight.clone().requires_grad_(True)
+    ref = torch.nn.functional.conv2d(
+        torch.nn.functional.interpolate(xs, scale_factor=2, mode="nearest"), ws, padding=1)
+    upstream = torch.randn(ref.shape, generator=g)
+    ref.backward(upstream)
+    xc, wc = to_channels_last(x).requires_grad_(True), weight.clone().requires_grad_(True)
+    out = upsample2x_conv3x3(xc, wc)
+    out.backward(upstream)  # an NCHW gradient is accepted too
+    assert is_channels_last(out) and out.shape == ref.shape
+    for got, want in ((out, ref), (xc.grad, xs.grad), (wc.grad, ws.grad)):
+        torch.testing.assert_close(got, want, rtol=1e-5,
+                                   atol=1e-5 * float(want.detach().abs().max()))
+
+
+def test_voiced_runs_channels_last_on_the_fast_path_only():
+    """In training on the default paths, VOICED's encoders and pose network compute channels-last
+    (the fast kernels); in evaluation, and in training on ``paths.train=exact``, NCHW (the exact
+    path); the depth is NCHW-contiguous either way."""
+    from uncle_bench_plugins.models.kernels import is_channels_last
+
+    image = torch.rand(2, 3, 64, 96)
+    scaffold = torch.rand(2, 2, 64, 96)
+    for options, training, expect in (({}, True, True), ({}, False, False),
+                                      ({"paths": {"train": "exact"}}, True, False)):
+        model = build_voiced("indoor", **options).train(training)
+        with torch.set_grad_enabled(training):
+            _, skips = model.depth_net.encode_image(image)
+        seen = [is_channels_last(skips[1])]
+        pose_seen = []
+        pose_hook = model.pose_net.encoder[0].register_forward_hook(
+            lambda _m, inputs, _o, seen=pose_seen: seen.append(is_channels_last(inputs[0])))
+        with torch.set_grad_enabled(training):
+            depth = model.depth_net(image, scaffold)
+            model.pose_net(image, image)
+        pose_hook.remove()
+        assert seen == [expect] and pose_seen == [expect], (options, training)
+        assert depth.is_contiguous() and depth.shape == (2, 1, 64, 96)
 
 
 # ------------------------------------------------------------------------------------------------

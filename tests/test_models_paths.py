@@ -21,7 +21,7 @@ from tests.test_official_import import BUILDERS, CASES, inputs, load_positionall
 from uncle_bench.api import OptionsError
 from uncle_bench.engine.config import build_config
 from uncle_bench.engine.identity import untrained_key
-from uncle_bench_plugins.models import build_fusionnet, build_kbnet, build_voiced
+from uncle_bench_plugins.models import build_fusionnet, build_kbnet, build_voiced, settings
 from uncle_bench_plugins.models.kbnet import KBNetKernels
 from uncle_bench_plugins.models.official_import import import_official_checkpoint
 
@@ -124,20 +124,19 @@ def test_the_paths_enter_the_config_hash(name):
     assert default.hash() == _config(name, paths={"train": "fast"}).hash()
     assert untrained_key(default) != untrained_key(_config(name, paths={"train": "exact"}))
     assert default.identity()["model"]["options"] == {
-        "paths": {"train": "fast", "eval": "exact", "fast_kernels": 2}}
+        "paths": {"train": "fast", "eval": "exact",
+                  "fast_kernels": settings.FAST_KERNELS_REVISION}}
     assert default.model.options == {}  # the stored configuration is as written
 
 
 def test_the_fast_kernels_revision_enters_the_hash_and_a_dump_of_another_is_refused(monkeypatch):
-    from uncle_bench_plugins.models import settings
-
     before = _config("voiced").hash()
-    monkeypatch.setattr(settings, "FAST_KERNELS_REVISION", 3)
+    monkeypatch.setattr(settings, "FAST_KERNELS_REVISION", 99)
     assert _config("voiced").hash() != before
     # a dumped Paths (its revision included) validates back; another revision's is refused
-    assert settings.Paths.model_validate({"train": "exact", "fast_kernels": 3}).train == "exact"
+    assert settings.Paths.model_validate({"train": "exact", "fast_kernels": 99}).train == "exact"
     with pytest.raises(OptionsError, match=r"paths: .*fast kernels revision 1; this version has "
-                                           r"revision 3"):
+                                           r"revision 99"):
         build_voiced("indoor", paths={"fast_kernels": 1})
 
 

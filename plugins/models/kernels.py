@@ -14,6 +14,15 @@
   (16 products per low-resolution pixel instead of 36, forward and backward, no up-sampled copy);
   :class:`~.layers.UpBlock` uses it on the fast path.
 
+* :func:`channels_last_conv` (:class:`_ChannelsLastConv`): the fast path of an input in
+  ``torch.channels_last`` (a model opts in by converting its inputs: VOICED on the CPU). oneDNN's
+  channels-last forward and input gradient are faster than the NCHW ones on every shape of VOICED
+  (its blocked NCHW kernels reorder each operand); its channels-last *weight* gradient is not, so
+  that one converts both operands to NCHW when they are small enough
+  (:func:`_nchw_weight_grad_pays`). :func:`run_convs` and :func:`upsample2x_conv3x3` take this
+  path whenever their input is channels-last, so the format of the input picks the kernels and
+  an NCHW input computes exactly as before.
+
 The fast kernels equal the stock ones to float32 rounding, not bit for bit (another order of
 additions), so training on them does not reproduce training without them; which path each phase
 takes is the models' ``paths`` option (:mod:`.settings`). ``tests/test_fast_paths.py`` checks
@@ -22,6 +31,7 @@ each against the stock path, forward and gradients, odd sizes included.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Sequence
 
 import torch
@@ -30,6 +40,9 @@ from torch import nn
 
 __all__ = [
     "max_pools_same",
+    "is_channels_last",
+    "to_channels_last",
+    "channels_last_conv",
     "stride2_pointwise_conv",
     "stride2_conv3x3",
     "conv3x3",
@@ -166,8 +179,81 @@ class _FastInputGradConv(torch.autograd.Function):
         return grad_x, grad_w, None, None
 
 
+def is_channels_last(x: torch.Tensor) -> bool:
+    """Whether ``x`` is a 4-d tensor laid out channels-last and not also NCHW-contiguous (one
+    channel or one pixel is both)."""
+    return (x.dim() == 4 and x.is_contiguous(memory_format=torch.channels_last)
+            and not x.is_contiguous())
+
+
+def to_channels_last(x: torch.Tensor) -> torch.Tensor:
+    """``x`` in ``torch.channels_last`` (no copy when it already is)."""
+    return x.contiguous(memory_format=torch.channels_last)
+
+
+#: glibc's largest dynamic mmap threshold (32 MiB on 64-bit): a buffer above it is a fresh
+#: mapping every time, whose page faults make a layout conversion several times slower
+_FRESH_MAPPING_BYTES = 32 << 20
+
+
+def _nchw_weight_grad_pays(x: torch.Tensor, grad: torch.Tensor, weight: torch.Tensor) -> bool:
+    """Whether the weight gradient of a channels-last convolution is cheaper after converting
+    ``x`` and ``grad`` to NCHW (a static rule, measured per VOICED shape on one core of an
+    AVX-512 CPU, 2026-12-25): the channels-last kernel is 1.5-3x slower for 48 or more input
+    channels, and faster for few input channels (the 5 x 5 / 7 x 7 first layers) or one output
+    channel; the conversions pay unless one operand exceeds :data:`_FRESH_MAPPING_BYTES`."""
+    c_out, c_in = weight.shape[:2]
+    largest = max(x.numel(), grad.numel()) * x.element_size()
+    return c_in >= 48 and c_out >= 16 and largest <= _FRESH_MAPPING_BYTES
+
+
+class _ChannelsLastConv(torch.autograd.Function):
+    """``F.conv2d(x, weight, stride=stride, padding=padding)`` (no bias) of a channels-last
+    ``x``: the stock channels-last forward and input gradient; the weight gradient in NCHW when
+    :func:`_nchw_weight_grad_pays`, else channels-last. Equal to the NCHW path to float32
+    rounding."""
+
+    @staticmethod
+    def forward(ctx, x, weight, stride, padding):
+        ctx.save_for_backward(x, weight)
+        ctx.stride, ctx.padding = stride, padding
+        return F.conv2d(x, weight, stride=stride, padding=padding)
+
+    @staticmethod
+    def backward(ctx, grad):
+        x, weight = ctx.saved_tensors
+        s, p = ctx.stride, ctx.padding
+        grad = to_channels_last(grad)
+        conv_args = ([s, s], [p, p], [1, 1], False, [0, 0], 1)
+        grad_x = grad_w = None
+        if ctx.needs_input_grad[0]:
+            grad_x = torch.ops.aten.convolution_backward(
+                grad, x, weight, None, *conv_args, [True, False, False])[0]
+        if ctx.needs_input_grad[1]:
+            if _nchw_weight_grad_pays(x, grad, weight):
+                grad_w = torch.ops.aten.convolution_backward(
+                    grad.contiguous(), x.contiguous(), weight, None, *conv_args,
+                    [False, True, False])[1]
+            else:
+                grad_w = torch.ops.aten.convolution_backward(
+                    grad, x, weight, None, *conv_args, [False, True, False])[1]
+        return grad_x, grad_w, None, None
+
+
+def channels_last_conv(x: torch.Tensor, weight: torch.Tensor, stride: int,
+                       padding: int) -> torch.Tensor:
+    """``F.conv2d(x, weight, stride=stride, padding=padding)`` (no bias, square stride and
+    padding) of a channels-last ``x``, output channels-last (:class:`_ChannelsLastConv`)."""
+    if torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad):
+        return _ChannelsLastConv.apply(x, weight, stride, padding)
+    return F.conv2d(x, weight, stride=stride, padding=padding)
+
+
 def _fast_conv(x: torch.Tensor, weight: torch.Tensor, stride: int, padding: int) -> torch.Tensor:
-    """:class:`_FastInputGradConv` when a gradient is needed, else ``F.conv2d``."""
+    """:func:`channels_last_conv` for a channels-last ``x``; else :class:`_FastInputGradConv`
+    when a gradient is needed, else ``F.conv2d``."""
+    if is_channels_last(x):
+        return channels_last_conv(x, weight, stride, padding)
     if torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad):
         return _FastInputGradConv.apply(x, weight, stride, padding)
     return F.conv2d(x, weight, stride=stride, padding=padding)
@@ -190,6 +276,12 @@ def conv3x3(x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
     return _fast_conv(x, weight, 1, 1)
 
 
+def _plain(conv: nn.Conv2d) -> bool:
+    """No bias, no dilation, one group, square stride and padding."""
+    return (conv.bias is None and conv.dilation == (1, 1) and conv.groups == 1
+            and conv.stride[0] == conv.stride[1] and conv.padding[0] == conv.padding[1])
+
+
 def _fast_kernel(conv: nn.Conv2d):
     """The fast-input-gradient function computing ``conv`` (no bias), or ``None``."""
     if conv.bias is not None or conv.dilation != (1, 1) or conv.groups != 1:
@@ -203,11 +295,15 @@ def _fast_kernel(conv: nn.Conv2d):
 def run_convs(stack: nn.Module, x: torch.Tensor, fast: bool) -> torch.Tensor:
     """``stack(x)`` for a :class:`~.layers.ConvBlock` or an ``nn.Sequential`` of them; with
     ``fast`` the 3 x 3 convolutions (stride 1 or 2) and the 1 x 1 stride-2 ones use the faster
-    input gradients above (the others, a 5 x 5 one included, run as they are); batch norm and
-    the activation follow as in :class:`~.layers.ConvBlock`."""
+    input gradients above (the others, a 5 x 5 one included, run as they are); a channels-last
+    ``x`` takes :func:`channels_last_conv` for every convolution instead (and stays
+    channels-last). Batch norm and the activation follow as in :class:`~.layers.ConvBlock`."""
     blocks = stack if isinstance(stack, nn.Sequential) else (stack,)
     for block in blocks:
         kernel = _fast_kernel(block.conv) if fast else None
+        if fast and kernel is None and is_channels_last(x) and _plain(block.conv):
+            kernel = partial(channels_last_conv, stride=block.conv.stride[0],
+                             padding=block.conv.padding[0])
         if kernel is None:
             x = block(x)
             continue
@@ -239,6 +335,10 @@ def upsample2x_conv3x3(x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
     n, _, h, w = x.shape
     c_out = weight.shape[0]
     taps = weight.new_tensor(_PARITY_TAPS)
+    if is_channels_last(x):  # parity-major channels: each parity is one block of C_out
+        kernel = torch.einsum("aph,bqw,oihw->aboipq", taps, taps, weight)
+        y = channels_last_conv(x, kernel.reshape(4 * c_out, weight.shape[1], 2, 2), 1, 1)
+        return _ParityInterleaveChannelsLast.apply(y, c_out)
     kernel = torch.einsum("aph,bqw,oihw->oabipq", taps, taps, weight)
     y = F.conv2d(x, kernel.reshape(4 * c_out, weight.shape[1], 2, 2), padding=1)
     return _ParityInterleave.apply(y.view(n, c_out, 2, 2, h + 1, w + 1))
@@ -271,6 +371,39 @@ class _ParityInterleave(torch.autograd.Function):
             for b in (0, 1):
                 grad_y[:, :, a, b, a:a + h, b:b + w] = grad[:, :, :, a, :, b]
         return grad_y
+
+
+class _ParityInterleaveChannelsLast(torch.autograd.Function):
+    """:class:`_ParityInterleave` of a channels-last ``(N, 4 C, H + 1, W + 1)`` whose channels
+    are parity-major (``(a, b, c)``), output channels-last ``(N, C, 2H, 2W)``: each parity is
+    one copy of contiguous ``C``-channel pixels."""
+
+    @staticmethod
+    def forward(ctx, y, c):
+        n, _, h1, w1 = y.shape
+        h, w = h1 - 1, w1 - 1
+        ctx.shape, ctx.c = y.shape, c
+        pixels = y.permute(0, 2, 3, 1).view(n, h1, w1, 2, 2, c)  # the NHWC storage of y
+        out = torch.empty((n, c, 2 * h, 2 * w), dtype=y.dtype, device=y.device,
+                          memory_format=torch.channels_last)
+        parities = out.permute(0, 2, 3, 1).view(n, h, 2, w, 2, c)
+        for a in (0, 1):
+            for b in (0, 1):
+                parities[:, :, a, :, b] = pixels[:, a:a + h, b:b + w, a, b]
+        return out
+
+    @staticmethod
+    def backward(ctx, grad):
+        n, _, h1, w1 = ctx.shape
+        h, w, c = h1 - 1, w1 - 1, ctx.c
+        grad = to_channels_last(grad).permute(0, 2, 3, 1).view(n, h, 2, w, 2, c)
+        grad_y = torch.empty((n, 4 * c, h1, w1), dtype=grad.dtype, device=grad.device,
+                             memory_format=torch.channels_last).zero_()
+        pixels = grad_y.permute(0, 2, 3, 1).view(n, h1, w1, 2, 2, c)
+        for a in (0, 1):
+            for b in (0, 1):
+                pixels[:, a:a + h, b:b + w, a, b] = grad[:, :, a, :, b]
+        return grad_y, None
 
 
 def can_fuse_upsample(x: torch.Tensor, target: Sequence[int], block: nn.Module) -> bool:

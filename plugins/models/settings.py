@@ -84,7 +84,7 @@ def setting_config(setting: str) -> SettingConfig:
 
 PathName = Literal["fast", "exact"]
 #: bumped whenever the fast kernels change their arithmetic (:attr:`Paths.fast_kernels`)
-FAST_KERNELS_REVISION = 2
+FAST_KERNELS_REVISION = 3
 
 
 class Paths(Options):

@@ -71,6 +71,7 @@ from uncle_bench.api.ops import (
 
 from .base import PaperModel, inverse_depth_to_depth
 from .decoders import VOICED_DECODER_OFFICIAL_RULES, VOICEDDecoder
+from .kernels import to_channels_last
 from .layers import count_parameters
 from .official_import import OfficialLayout, OfficialPart
 from .posenet import POSENET_OFFICIAL_PARTS
@@ -82,6 +83,7 @@ __all__ = [
     "scaffold_map",
     "Scaffolder",
     "VOICEDNet",
+    "VOICEDPoseNet",
     "VOICEDModel",
     "build_voiced",
 ]
@@ -200,9 +202,18 @@ class VOICEDNet(nn.Module):
         """Whether a forward pass in the current mode takes the fast path (``paths``)."""
         return self.paths.fast(self.training)
 
+    @property
+    def channels_last(self) -> bool:
+        """Whether the fast path runs channels-last (:func:`.kernels.channels_last_conv`): the
+        fast path on the CPU."""
+        return self.fast
+
+    def _layout(self, x: torch.Tensor) -> torch.Tensor:
+        return to_channels_last(x) if self.channels_last and x.device.type == "cpu" else x
+
     def encode_image(self, image: torch.Tensor):
         """The image encoder's latent and skips."""
-        return self.encoder_image(image, fast=self.fast)
+        return self.encoder_image(self._layout(image), fast=self.fast)
 
     def forward(self, image: torch.Tensor, input_depth: torch.Tensor) -> torch.Tensor:
         return self.decode(image.shape[-2:], *self.encode_image(image), input_depth)
@@ -211,11 +222,28 @@ class VOICEDNet(nn.Module):
         """The rest of :meth:`forward` after the image encoder (so a caller can compute the
         scaffold on the CPU while the image encoder runs on an accelerator)."""
         fast = self.fast
-        latent_depth, skips_depth = self.encoder_depth(input_depth, fast=fast)
+        latent_depth, skips_depth = self.encoder_depth(self._layout(input_depth), fast=fast)
         latent = torch.cat([latent_image, latent_depth], dim=1)
         skips = [torch.cat(pair, dim=1) for pair in zip(skips_image, skips_depth)]
-        s = self.decoder(latent, skips, size, fast=fast)
+        s = self.decoder(latent, skips, size, fast=fast).contiguous()
         return inverse_depth_to_depth(s, self.min_depth, self.max_depth)
+
+
+class VOICEDPoseNet(PoseNet):
+    """VOICED's pose network (Euler angles, LeakyReLU): :class:`~uncle_bench.api.ops.PoseNet`
+    whose input is channels-last on the fast path on the CPU (``paths``), so its convolutions
+    take oneDNN's channels-last kernels (equal to the NCHW ones to float32 rounding); the same
+    parameters and state dict."""
+
+    def __init__(self, paths):
+        super().__init__(rotation="euler", activation="leaky_relu")
+        self.paths = paths
+
+    def forward_vector(self, image_t: torch.Tensor, image_tau: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([image_t, image_tau], dim=1)
+        if self.paths.fast(self.training) and x.device.type == "cpu":
+            x = to_channels_last(x)
+        return 0.01 * self.decoder(self.encoder(x)).mean(dim=(2, 3))
 
 
 class VOICEDModel(PaperModel):
@@ -240,7 +268,7 @@ class VOICEDModel(PaperModel):
         super().__init__(setting, min_depth, max_depth)
         self.options = options
         self.depth_net = VOICEDNet(min_depth, max_depth, options.paths)
-        self.pose_net = PoseNet(rotation="euler", activation="leaky_relu")
+        self.pose_net = VOICEDPoseNet(options.paths)
         self.scaffolder = Scaffolder(
             int(options.scaffold_cache_mb * (1 << 20)), options.scaffold_threads
         )
