@@ -36,11 +36,14 @@ input, a training sample without sparse-point augmentation) is interpolated once
 image encoder is queued before the CPU interpolation starts, so the two overlap.
 
 Paths (the ``paths`` option, :mod:`.settings`). The **exact** path (evaluation and ``predict``
-by default) is the official function bit for bit. The **fast** path (training by default): the
-encoders' and the decoder's 3x3 convolutions compute their input gradient with
-:func:`.kernels.stride2_conv3x3` / :func:`.kernels.conv3x3`, and each decoder block's 2x up-sampling and first convolution
-run at the low resolution (:func:`.kernels.upsample2x_conv3x3`); both equal the exact path to
-float32 rounding (``tests/test_fast_paths.py``).
+by default) is the official function bit for bit. The **fast** path (training by default): each
+decoder block's 2x up-sampling and first convolution run at the low resolution
+(:func:`.kernels.upsample2x_conv3x3`); on the CPU the depth and pose networks run channels-last
+(their inputs are converted; :func:`.kernels.channels_last_conv`: oneDNN's channels-last forward
+and input gradient, the weight gradient in NCHW where that is cheaper); on other devices the
+3x3 convolutions compute their input gradient with :func:`.kernels.stride2_conv3x3` /
+:func:`.kernels.conv3x3`. All equal the exact path to float32 rounding
+(``tests/test_fast_paths.py``).
 
 Official checkpoint (:attr:`VOICEDModel.official_layout`): the depth file holds ``train_step``,
 ``optimizer_state_dict``, ``encoder_image_state_dict``, ``encoder_depth_state_dict`` (VGG11,
