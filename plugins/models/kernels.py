@@ -383,7 +383,7 @@ class _ParityInterleaveChannelsLast(torch.autograd.Function):
         n, _, h1, w1 = y.shape
         h, w = h1 - 1, w1 - 1
         ctx.shape, ctx.c = y.shape, c
-        pixels = y.permute(0, 2, 3, 1).view(n, h1, w1, 2, 2, c)  # the NHWC storage of y
+        pixels = to_channels_last(y).permute(0, 2, 3, 1).view(n, h1, w1, 2, 2, c)  # NHWC storage
         out = torch.empty((n, c, 2 * h, 2 * w), dtype=y.dtype, device=y.device,
                           memory_format=torch.channels_last)
         parities = out.permute(0, 2, 3, 1).view(n, h, 2, w, 2, c)
