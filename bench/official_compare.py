@@ -20,8 +20,9 @@ sizes) and our model at the same setting, feeds both the same seeded random inpu
 and *interleaves* them: after ``--warmup`` steps of each, ``--repeats`` rounds of one official
 step then one of ours, so a change of machine load hits both sides alike.
 
-One step: depth forward (``return_all_outputs=True`` on the official side), two pose forwards,
-the unsupervised loss with the CL scripts' weights (w_color 0.15, w_structure 0.95, w_sparse 2.0,
+One step: depth forward (``return_all_outputs=True`` on the official side; VOICED's scaffold cache
+is cleared before each of our steps and inferences, so both sides scaffold every time, as for a
+new batch), two pose forwards, the unsupervised loss with the CL scripts' weights (w_color 0.15, w_structure 0.95, w_sparse 2.0,
 w_smooth 2.0; ours: ``loss.variant=official``, the paper preset's), backward, Adam (the official
 code's two optimisers, our one over both networks). Inference: eval mode, no gradients, the
 depth forward on the batch, per frame. Reported: median and minimum wall seconds, and CPU
@@ -178,6 +179,8 @@ def worker(row: str, official: Path, batch: int, repeats: int, warmup: int,
     weights = LossWeights(**W_LOSSES, variant="official")
 
     def step_ours():
+        if hasattr(ours, "scaffolder"):
+            ours.scaffolder.clear()  # the official code scaffolds every step: so do we
         opt_ours.zero_grad(set_to_none=True)
         total, _, _ = unsupervised_loss(ours, data, weights)
         total.backward()
