@@ -141,7 +141,18 @@ def _stride1_conv3x3_input_grad(grad: torch.Tensor, weight: torch.Tensor) -> tor
     return F.conv2d(grad, weight.flip(2, 3).transpose(0, 1).contiguous(), padding=1)
 
 
-class _FastInputGradConv(torch.autograd.Function):
+class _StockForwardConv(torch.autograd.Function):
+    """``F.conv2d(x, weight, stride=stride, padding=padding)`` without bias, saving ``x`` and
+    ``weight``; a subclass defines the backward."""
+
+    @staticmethod
+    def forward(ctx, x, weight, stride, padding):
+        ctx.save_for_backward(x, weight)
+        ctx.stride, ctx.padding = stride, padding
+        return F.conv2d(x, weight, stride=stride, padding=padding)
+
+
+class _FastInputGradConv(_StockForwardConv):
     """``F.conv2d(x, weight, stride=stride, padding=padding)`` without bias, for a 1 x 1
     ``weight`` (stride 2, padding 0) or a 3 x 3 one (padding 1, stride 1 or 2).
 
@@ -151,12 +162,6 @@ class _FastInputGradConv(torch.autograd.Function):
     forward at stride 2, up to 9x for few output channels), equal to it to float32 rounding
     (``tests/test_fast_paths.py``).
     """
-
-    @staticmethod
-    def forward(ctx, x, weight, stride, padding):
-        ctx.save_for_backward(x, weight)
-        ctx.stride, ctx.padding = stride, padding
-        return F.conv2d(x, weight, stride=stride, padding=padding)
 
     @staticmethod
     def backward(ctx, grad):
@@ -207,17 +212,11 @@ def _nchw_weight_grad_pays(x: torch.Tensor, grad: torch.Tensor, weight: torch.Te
     return c_in >= 48 and c_out >= 16 and largest <= _FRESH_MAPPING_BYTES
 
 
-class _ChannelsLastConv(torch.autograd.Function):
+class _ChannelsLastConv(_StockForwardConv):
     """``F.conv2d(x, weight, stride=stride, padding=padding)`` (no bias) of a channels-last
     ``x``: the stock channels-last forward and input gradient; the weight gradient in NCHW when
     :func:`_nchw_weight_grad_pays`, else channels-last. Equal to the NCHW path to float32
     rounding."""
-
-    @staticmethod
-    def forward(ctx, x, weight, stride, padding):
-        ctx.save_for_backward(x, weight)
-        ctx.stride, ctx.padding = stride, padding
-        return F.conv2d(x, weight, stride=stride, padding=padding)
 
     @staticmethod
     def backward(ctx, grad):
