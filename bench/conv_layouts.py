@@ -107,12 +107,13 @@ def measure(shape, weight_shape, stride, padding, repeats: int) -> dict:
         "rule": "nchw" if _nchw_weight_grad_pays(x_cl, grad_cl, weight) else "cl",
     }
     if weight_shape[-1] == 3 and padding == 1:
-        ours = (_stride1_conv3x3_input_grad(grad, weight) if stride == 1
-                else _stride2_conv3x3_input_grad(grad, weight, x.shape))
-        assert ours.shape == x.shape
-        row["dx_ours_nchw"] = _best(
-            (lambda: _stride1_conv3x3_input_grad(grad, weight)) if stride == 1
-            else (lambda: _stride2_conv3x3_input_grad(grad, weight, x.shape)), repeats)
+        def ours():
+            if stride == 1:
+                return _stride1_conv3x3_input_grad(grad, weight)
+            return _stride2_conv3x3_input_grad(grad, weight, x.shape)
+
+        assert ours().shape == x.shape
+        row["dx_ours_nchw"] = _best(ours, repeats)
     return row
 
 

@@ -269,17 +269,16 @@ def _kbnet_step(setting, batch, **options):
     return _paper_step("kbnet", setting, batch, **options)
 
 
-def _assert_steps_close(fast, exact, min_gradients, grad_atol=1e-5):
+def _assert_steps_close(fast, exact, min_gradients):
     """Two training steps (``_paper_step``) on different paths: loss, depth and every parameter
-    gradient equal to float32 rounding (``grad_atol`` times the gradient's largest magnitude), and
-    not all gradients bit for bit (another path)."""
+    gradient equal to float32 rounding, and not all gradients bit for bit (another path)."""
     (t1, d1, g1), (t2, d2, g2) = fast, exact
     torch.testing.assert_close(t1, t2, rtol=1e-5, atol=0)
     torch.testing.assert_close(d1, d2, rtol=1e-5, atol=1e-6 * float(d2.abs().max()))
     assert set(g1) == set(g2) and len(g1) > min_gradients
     for key in g2:
         scale = float(g2[key].abs().max())
-        torch.testing.assert_close(g1[key], g2[key], rtol=1e-4, atol=grad_atol * scale + 1e-12,
+        torch.testing.assert_close(g1[key], g2[key], rtol=1e-4, atol=1e-5 * scale + 1e-12,
                                    msg=lambda m, k=key: f"{k}: {m}")
     assert not all(torch.equal(g1[k], g2[k]) for k in g2)
 
@@ -443,8 +442,9 @@ def test_decoder_fast_path_equals_the_exact_one(decoder_kind, size):
     assert not torch.equal(out, ref_out)  # at least one block took the low-resolution kernel
 
 
-def _paper_step(name, setting, batch, **options):
-    """Loss, depth and parameter gradients of one training step of a seeded paper model."""
+def _paper_step(name, setting, batch, dtype=torch.float32, **options):
+    """Loss, depth and parameter gradients of one training step of a seeded paper model (its
+    parameters in ``dtype``)."""
     from uncle_bench.ops.losses import LossWeights, unsupervised_loss
     from uncle_bench_plugins.models import build_fusionnet, build_kbnet
 
@@ -452,7 +452,7 @@ def _paper_step(name, setting, batch, **options):
     torch.manual_seed(0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        model = builders[name](setting, **options)
+        model = builders[name](setting, **options).to(dtype)
         model.train()
         total, _, depth = unsupervised_loss(model, batch, LossWeights(variant="official"))
     total.backward()
@@ -499,29 +499,16 @@ def test_voiced_fast_training_step_computes_the_exact_function(setting):
     from tests.test_official_losses import make_batch
 
     batch = make_batch(setting, masked=False)
-
-    def step(batch, dtype, **options):
-        from uncle_bench.ops.losses import LossWeights, unsupervised_loss
-
-        torch.manual_seed(0)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            model = build_voiced(setting, **options).to(dtype).train()
-            total, _, depth = unsupervised_loss(model, batch, LossWeights(variant="official"))
-        total.backward()
-        return total.detach(), depth.detach(), {
-            n: p.grad for n, p in model.named_parameters() if p.grad is not None}
-
     wide = _in_float64(batch)
-    t_fast, d_fast, g_fast = step(wide, torch.float64)
-    t_ref, d_ref, g_ref = step(wide, torch.float64, **EXACT_TRAINING)
+    t_fast, d_fast, g_fast = _paper_step("voiced", setting, wide, torch.float64)
+    t_ref, d_ref, g_ref = _paper_step("voiced", setting, wide, torch.float64, **EXACT_TRAINING)
     torch.testing.assert_close(t_fast, t_ref, rtol=1e-12, atol=0)
     torch.testing.assert_close(d_fast, d_ref, rtol=1e-12, atol=1e-12)
     assert set(g_fast) == set(g_ref) and len(g_ref) > 40
     assert _worst_error(g_fast, g_ref) < 1e-9
 
-    t32_fast, d32_fast, g32_fast = step(batch, torch.float32)
-    t32_exact, d32_exact, g32_exact = step(batch, torch.float32, **EXACT_TRAINING)
+    t32_fast, d32_fast, g32_fast = _paper_step("voiced", setting, batch)
+    t32_exact, d32_exact, g32_exact = _paper_step("voiced", setting, batch, **EXACT_TRAINING)
     torch.testing.assert_close(t32_fast, t32_exact, rtol=1e-5, atol=0)
     torch.testing.assert_close(d32_fast, d32_exact, rtol=1e-5,
                                atol=1e-6 * float(d32_exact.abs().max()))

@@ -15,9 +15,10 @@
   :class:`~.layers.UpBlock` uses it on the fast path.
 
 * :func:`channels_last_conv` (:class:`_ChannelsLastConv`): the fast path of an input in
-  ``torch.channels_last`` (a model opts in by converting its inputs: VOICED on the CPU). oneDNN's
-  channels-last forward and input gradient are faster than the NCHW ones on every shape of VOICED
-  (its blocked NCHW kernels reorder each operand); its channels-last *weight* gradient is not, so
+  ``torch.channels_last`` (a model opts in by converting its inputs with
+  :func:`fast_cpu_layout`: VOICED). oneDNN's channels-last forward and input gradient are faster
+  than the NCHW ones on VOICED's shapes (its blocked NCHW kernels reorder each operand;
+  ``bench/conv_layouts.py``); its channels-last *weight* gradient is not, so
   that one converts both operands to NCHW when they are small enough
   (:func:`_nchw_weight_grad_pays`). :func:`run_convs` and :func:`upsample2x_conv3x3` take this
   path whenever their input is channels-last, so the format of the input picks the kernels and
@@ -42,6 +43,7 @@ __all__ = [
     "max_pools_same",
     "is_channels_last",
     "to_channels_last",
+    "fast_cpu_layout",
     "channels_last_conv",
     "stride2_pointwise_conv",
     "stride2_conv3x3",
@@ -196,6 +198,12 @@ def to_channels_last(x: torch.Tensor) -> torch.Tensor:
     return x.contiguous(memory_format=torch.channels_last)
 
 
+def fast_cpu_layout(x: torch.Tensor, fast: bool) -> torch.Tensor:
+    """The layout a model's input takes: channels-last on the fast path on the CPU (where
+    :func:`channels_last_conv` is measured faster), ``x`` as it is otherwise."""
+    return to_channels_last(x) if fast and x.device.type == "cpu" else x
+
+
 #: glibc's largest dynamic mmap threshold (32 MiB on 64-bit): a buffer above it is a fresh
 #: mapping every time, whose page faults make a layout conversion several times slower
 _FRESH_MAPPING_BYTES = 32 << 20
@@ -204,9 +212,10 @@ _FRESH_MAPPING_BYTES = 32 << 20
 def _nchw_weight_grad_pays(x: torch.Tensor, grad: torch.Tensor, weight: torch.Tensor) -> bool:
     """Whether the weight gradient of a channels-last convolution is cheaper after converting
     ``x`` and ``grad`` to NCHW (a static rule, measured per VOICED shape on one core of an
-    AVX-512 CPU, 2026-12-25): the channels-last kernel is 1.5-3x slower for 48 or more input
-    channels, and faster for few input channels (the 5 x 5 / 7 x 7 first layers) or one output
-    channel; the conversions pay unless one operand exceeds :data:`_FRESH_MAPPING_BYTES`."""
+    AVX-512 CPU with ``bench/conv_layouts.py``): the channels-last kernel is level or up to 1.6x
+    slower for 48 or more input channels, and faster for few input channels (the 5 x 5 / 7 x 7
+    first layers) or one output channel; the conversions pay unless one operand exceeds
+    :data:`_FRESH_MAPPING_BYTES`."""
     c_out, c_in = weight.shape[:2]
     largest = max(x.numel(), grad.numel()) * x.element_size()
     return c_in >= 48 and c_out >= 16 and largest <= _FRESH_MAPPING_BYTES
@@ -283,7 +292,7 @@ def _plain(conv: nn.Conv2d) -> bool:
 
 def _fast_kernel(conv: nn.Conv2d):
     """The fast-input-gradient function computing ``conv`` (no bias), or ``None``."""
-    if conv.bias is not None or conv.dilation != (1, 1) or conv.groups != 1:
+    if not _plain(conv):
         return None
     shape = (conv.kernel_size, conv.stride, conv.padding)
     return {((1, 1), (2, 2), (0, 0)): stride2_pointwise_conv,

@@ -74,7 +74,7 @@ from uncle_bench.api.ops import (
 
 from .base import PaperModel, inverse_depth_to_depth
 from .decoders import VOICED_DECODER_OFFICIAL_RULES, VOICEDDecoder
-from .kernels import to_channels_last
+from .kernels import fast_cpu_layout
 from .layers import count_parameters
 from .official_import import OfficialLayout, OfficialPart
 from .posenet import POSENET_OFFICIAL_PARTS
@@ -205,18 +205,10 @@ class VOICEDNet(nn.Module):
         """Whether a forward pass in the current mode takes the fast path (``paths``)."""
         return self.paths.fast(self.training)
 
-    @property
-    def channels_last(self) -> bool:
-        """Whether the fast path runs channels-last (:func:`.kernels.channels_last_conv`): the
-        fast path on the CPU."""
-        return self.fast
-
-    def _layout(self, x: torch.Tensor) -> torch.Tensor:
-        return to_channels_last(x) if self.channels_last and x.device.type == "cpu" else x
-
     def encode_image(self, image: torch.Tensor):
         """The image encoder's latent and skips."""
-        return self.encoder_image(self._layout(image), fast=self.fast)
+        fast = self.fast
+        return self.encoder_image(fast_cpu_layout(image, fast), fast=fast)
 
     def forward(self, image: torch.Tensor, input_depth: torch.Tensor) -> torch.Tensor:
         return self.decode(image.shape[-2:], *self.encode_image(image), input_depth)
@@ -225,7 +217,8 @@ class VOICEDNet(nn.Module):
         """The rest of :meth:`forward` after the image encoder (so a caller can compute the
         scaffold on the CPU while the image encoder runs on an accelerator)."""
         fast = self.fast
-        latent_depth, skips_depth = self.encoder_depth(self._layout(input_depth), fast=fast)
+        latent_depth, skips_depth = self.encoder_depth(
+            fast_cpu_layout(input_depth, fast), fast=fast)
         latent = torch.cat([latent_image, latent_depth], dim=1)
         skips = [torch.cat(pair, dim=1) for pair in zip(skips_image, skips_depth)]
         s = self.decoder(latent, skips, size, fast=fast).contiguous()
@@ -243,10 +236,9 @@ class VOICEDPoseNet(PoseNet):
         self.paths = paths
 
     def forward_vector(self, image_t: torch.Tensor, image_tau: torch.Tensor) -> torch.Tensor:
-        x = torch.cat([image_t, image_tau], dim=1)
-        if self.paths.fast(self.training) and x.device.type == "cpu":
-            x = to_channels_last(x)
-        return 0.01 * self.decoder(self.encoder(x)).mean(dim=(2, 3))
+        fast = self.paths.fast(self.training)  # the concatenation keeps the inputs' layout
+        return super().forward_vector(
+            fast_cpu_layout(image_t, fast), fast_cpu_layout(image_tau, fast))
 
 
 class VOICEDModel(PaperModel):

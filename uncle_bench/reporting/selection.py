@@ -64,6 +64,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -321,7 +322,7 @@ def select_across_sequences(selections: Iterable[Selection]) -> list[AcrossSelec
         if len(sequences) < 2:
             continue
         crit = f"val_{criterion}_{metric} / best, mean over sequences"
-        twice = sorted({s.sequence for s in sels if sum(t.sequence == s.sequence for t in sels) > 1})
+        twice = sorted(q for q, n in Counter(s.sequence for s in sels).items() if n > 1)
         if twice:  # several seed sets (or configurations) on one sequence: no one score each
             out.append(AcrossSelection(model, strategy, sequences, preset, crit, {}, {}, None,
                                        f"several selections on {', '.join(twice)} (other seed "
